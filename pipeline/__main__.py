@@ -1,0 +1,40 @@
+"""Command line: `python -m pipeline <stage> CONFIG [options]`."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from .errors import PipelineError
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="python -m pipeline", description=__doc__)
+    sub = parser.add_subparsers(dest="stage", required=True, metavar="STAGE")
+    p = sub.add_parser("predict", help="predict σX, σY, σZ of every case with every accuracy model")
+    p.add_argument("config", help="YAML config, e.g. configs/paper_table1.yaml")
+    p.add_argument("--out", default=None, help="run folder (default: a new folder under outputs/)")
+    p.add_argument("--overwrite", action="store_true", help="replace a run already in --out")
+    p.add_argument("--workers", type=int, default=None, help="threads for the simulation (default: up to 2)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    try:
+        if args.stage == "predict":
+            from . import predict
+
+            if args.workers is not None and args.workers < 1:
+                raise PipelineError(f"--workers: expected a positive integer, found {args.workers}")
+            run_dir = predict.main(args.config, args.out, args.overwrite, args.workers, show_progress=not args.quiet)
+            print(f"wrote {run_dir}/comparison.csv and {run_dir}/report.md")
+    except PipelineError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

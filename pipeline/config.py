@@ -1,0 +1,312 @@
+"""Run configuration: YAML in, validated typed objects out.
+
+The YAML is read once at the edge (`load_config`) with `yaml.safe_load` and validated into frozen pydantic
+models; everything downstream trusts those objects. A bad file fails with a `ConfigError` that names the key
+path, what was expected, what was found and the likely fix.
+
+Frames and units (see docs/dataflow.md): object coordinates in metres in the paper's frame (X along the base,
+Y the depth axis with the stations at Y0 > 0, Z up); film coordinates in millimetres from the principal point.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+from .errors import ConfigError
+
+AXES = ("X", "Y", "Z")
+
+
+class _Model(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class Distortion(_Model):
+    """Brown–Conrady lens distortion on film coordinates in mm (radial k1..k3, decentring p1, p2).
+
+    Accuracy models assume a calibrated camera and ignore it; the render stage uses it.
+    """
+
+    k1: float = 0.0
+    k2: float = 0.0
+    k3: float = 0.0
+    p1: float = 0.0
+    p2: float = 0.0
+
+
+class CameraConfig(_Model):
+    """A metric camera: interior orientation and sensor sampling."""
+
+    name: str
+    principal_distance_mm: float = Field(gt=0)
+    format_mm: tuple[float, float]
+    pixel_pitch_um: float = Field(default=10.0, gt=0)
+    principal_point_mm: tuple[float, float] = (0.0, 0.0)
+    distortion: Distortion = Distortion()
+
+    @field_validator("format_mm")
+    @classmethod
+    def _positive_format(cls, v: tuple[float, float]) -> tuple[float, float]:
+        if min(v) <= 0:
+            raise ValueError("expected a positive width and height in mm, e.g. [80, 60]")
+        return v
+
+
+CAMERA_PRESETS: dict[str, dict[str, Any]] = {
+    # Wild C-120 stereometric camera (fixed 1.2 m base), as described in the source paper.
+    "C-120": {"principal_distance_mm": 64.0, "format_mm": (80.0, 60.0)},
+    # Wild P-31 metric camera.
+    "P-31": {"principal_distance_mm": 100.0, "format_mm": (117.0, 90.0)},
+}
+
+
+class AxisRange(_Model):
+    """An inclusive, evenly spaced coordinate range in metres."""
+
+    start: float
+    stop: float
+    step: float = Field(gt=0)
+
+    @model_validator(mode="after")
+    def _ordered(self) -> AxisRange:
+        if self.stop < self.start:
+            raise ValueError(f"expected stop >= start, found start={self.start}, stop={self.stop}")
+        return self
+
+    def values(self) -> np.ndarray:
+        """(n,) the grid values start, start + step, ..., up to and including stop."""
+        n = int(math.floor((self.stop - self.start) / self.step + 1e-9)) + 1
+        return self.start + self.step * np.arange(n)
+
+
+class TestObjectConfig(_Model):
+    """Parallel target planes Y = const, each carrying a regular X × Z grid of circular targets."""
+
+    planes_y_m: tuple[float, ...] = (0.0, 2.0, 3.0)
+    x_m: AxisRange = AxisRange(start=0.0, stop=24.0, step=1.0)
+    z_m: AxisRange = AxisRange(start=0.0, stop=14.0, step=2.0)
+    target_diameter_m: float = Field(default=0.2, gt=0)
+
+    @field_validator("planes_y_m")
+    @classmethod
+    def _planes(cls, v: tuple[float, ...]) -> tuple[float, ...]:
+        if len(v) == 0:
+            raise ValueError("expected at least one plane, e.g. [0, 2, 3]")
+        if len(set(v)) != len(v):
+            raise ValueError(f"expected distinct plane positions, found duplicates in {list(v)}")
+        return v
+
+
+class StationConfig(_Model):
+    """An exposure station: projection centre and attitude.
+
+    `rotation_deg` = (omega, phi, kappa) in degrees about the object X, Z and Y axes, applied in that order
+    (see `cam_from_object`). All zero is the normal case: optical axis along -Y, film x along X, film z along Z.
+    """
+
+    position_m: tuple[float, float, float]
+    rotation_deg: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+    @property
+    def cam_from_object(self) -> np.ndarray:
+        """(3, 3) rotation taking object-frame vectors to camera-frame vectors.
+
+        Camera frame: x_c along film x, z_c along film z, y_c pointing back from the scene towards the
+        camera, so a point in front has y_c < 0 (as the paper's relative Y in equation 6).
+        R = R_y(kappa) @ R_z(phi) @ R_x(omega) with right-hand-rule elementary rotations.
+        """
+        om, ph, ka = np.radians(self.rotation_deg)
+        rx = np.array([[1, 0, 0], [0, math.cos(om), math.sin(om)], [0, -math.sin(om), math.cos(om)]])
+        rz = np.array([[math.cos(ph), math.sin(ph), 0], [-math.sin(ph), math.cos(ph), 0], [0, 0, 1]])
+        ry = np.array([[math.cos(ka), 0, -math.sin(ka)], [0, 1, 0], [math.sin(ka), 0, math.cos(ka)]])
+        return ry @ rz @ rx
+
+    @property
+    def is_level(self) -> bool:
+        return all(abs(a) < 1e-12 for a in self.rotation_deg)
+
+
+class PublishedCoverage(_Model):
+    """Stereo coverage on the farthest plane as printed (m, relative to station 1); null where illegible."""
+
+    H1B: float | None = None
+    H2B: float | None = None
+    V1B: float | None = None
+    V2B: float | None = None
+
+
+class PublishedCase(_Model):
+    """Figures printed in a source paper for a case; compared with, never used as results."""
+
+    source: str = ""
+    n_points: tuple[int, ...] | None = None
+    coverage_m: PublishedCoverage | None = None
+    sim_mm: tuple[float, float, float] | None = None
+    pro_mm: tuple[float, float, float] | None = None
+    pre_mm: tuple[float, float, float] | None = None
+    note: str = ""
+
+
+class CaseConfig(_Model):
+    """A two-station layout to predict (and later render, detect and triangulate)."""
+
+    name: str
+    camera: str
+    stations: tuple[StationConfig, StationConfig]
+    coverage_mm: tuple[float, float] | None = Field(
+        default=None, description="film area counted as covered, centred on the principal point; default: the format"
+    )
+    published: PublishedCase | None = None
+
+    @field_validator("name", mode="before")
+    @classmethod
+    def _name_as_text(cls, v: Any) -> Any:
+        return str(v) if isinstance(v, int) else v
+
+    @field_validator("stations", mode="before")
+    @classmethod
+    def _two_stations(cls, v: Any) -> Any:
+        if isinstance(v, (list, tuple)) and len(v) != 2:
+            raise ValueError(f"expected exactly 2 stations (a stereo pair), found {len(v)}")
+        return v
+
+    @field_validator("coverage_mm")
+    @classmethod
+    def _positive_coverage(cls, v: tuple[float, float] | None) -> tuple[float, float] | None:
+        if v is not None and min(v) <= 0:
+            raise ValueError("expected a positive width and height in mm, e.g. [117, 117]")
+        return v
+
+
+class SimulationConfig(_Model):
+    trials: int = Field(default=10_000, ge=2)
+    seed: int = Field(default=0, ge=0)
+
+
+class Config(_Model):
+    """A whole run."""
+
+    name: str = "run"
+    image_sigma_um: float = Field(default=5.0, gt=0)
+    simulation: SimulationConfig = SimulationConfig()
+    test_object: TestObjectConfig = TestObjectConfig()
+    cameras: dict[str, CameraConfig] = Field(default_factory=dict)
+    cases: tuple[CaseConfig, ...]
+
+    @field_validator("cameras", mode="before")
+    @classmethod
+    def _expand_cameras(cls, v: Any) -> Any:
+        """Custom cameras may start from a preset (`preset: P-31`) and override any field."""
+        if not isinstance(v, dict):
+            return v
+        out: dict[str, Any] = {}
+        for key, spec in v.items():
+            if isinstance(spec, dict):
+                spec = dict(spec)
+                preset = spec.pop("preset", None)
+                if preset is not None:
+                    if preset not in CAMERA_PRESETS:
+                        raise ValueError(
+                            f"camera {key!r}: expected preset one of {sorted(CAMERA_PRESETS)}, found {preset!r}"
+                        )
+                    spec = {**CAMERA_PRESETS[preset], **spec}
+                spec.setdefault("name", str(key))
+            out[str(key)] = spec
+        return out
+
+    @model_validator(mode="after")
+    def _resolve(self) -> Config:
+        names = [c.name for c in self.cases]
+        dupes = sorted({n for n in names if names.count(n) > 1})
+        if dupes:
+            raise ValueError(f"expected unique case names, found duplicates {dupes}; fix: rename them")
+        if not self.cases:
+            raise ValueError("expected at least one case under `cases:`")
+        known = set(CAMERA_PRESETS) | set(self.cameras)
+        for i, case in enumerate(self.cases):
+            if case.camera not in known:
+                raise ValueError(
+                    f"cases[{i}].camera: expected one of {sorted(known)} (a preset or a camera defined under "
+                    f"`cameras:`), found {case.camera!r}; fix: correct the name or define the camera"
+                )
+            n_planes = len(self.test_object.planes_y_m)
+            pub = case.published
+            if pub is not None and pub.n_points is not None and len(pub.n_points) != n_planes:
+                raise ValueError(
+                    f"cases[{i}].published.n_points: expected {n_planes} counts (one per plane), "
+                    f"found {len(pub.n_points)}"
+                )
+        return self
+
+    def camera(self, name: str) -> CameraConfig:
+        """The resolved camera for a case's `camera` name (custom cameras shadow presets)."""
+        if name in self.cameras:
+            return self.cameras[name]
+        return CameraConfig(name=name, **CAMERA_PRESETS[name])
+
+    @property
+    def image_sigma_mm(self) -> float:
+        return self.image_sigma_um * 1e-3
+
+    def resolved(self) -> dict[str, Any]:
+        """The config after defaults, with every camera the cases use spelled out (for config.resolved.yaml)."""
+        data = self.model_dump(mode="json")
+        used = {c.camera for c in self.cases}
+        data["cameras"] = {n: self.camera(n).model_dump(mode="json") for n in sorted(used | set(self.cameras))}
+        return data
+
+
+def _format_loc(loc: tuple[Any, ...]) -> str:
+    out = ""
+    for part in loc:
+        if isinstance(part, int):
+            out += f"[{part}]"
+        else:
+            out += ("." if out else "") + str(part)
+    return out or "<top level>"
+
+
+def _describe(err: dict[str, Any]) -> str:
+    loc = _format_loc(tuple(p for p in err["loc"] if not str(p).startswith("function-")))
+    kind = err["type"]
+    found = err.get("input")
+    if kind == "extra_forbidden":
+        return f"{loc}: unknown key (found {found!r}); fix: check its spelling against docs/config.md"
+    if kind == "missing":
+        return f"{loc}: required key is missing; fix: add it (see configs/paper_table1.yaml)"
+    msg = err["msg"].removeprefix("Value error, ")
+    shown = repr(found)
+    if len(shown) > 80:
+        shown = shown[:77] + "..."
+    return f"{loc}: {msg}; found {shown}"
+
+
+def parse_config(data: Any, source: str = "<config>") -> Config:
+    """Validate already-parsed YAML data. Raises ConfigError listing every problem with its key path."""
+    if not isinstance(data, dict):
+        raise ConfigError(
+            f"{source}: expected a mapping at the top level (keys such as `cases:`), found {type(data).__name__}"
+        )
+    try:
+        return Config.model_validate(data)
+    except ValidationError as exc:
+        lines = [_describe(e) for e in exc.errors()]
+        raise ConfigError(f"{source}: invalid configuration\n  " + "\n  ".join(lines)) from None
+
+
+def load_config(path: str | Path) -> Config:
+    """Read and validate a YAML config file."""
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(f"{path}: expected a YAML config file, found nothing there; fix: check the path")
+    try:
+        data = yaml.safe_load(path.read_text(encoding="utf-8"))
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"{path}: not valid YAML ({exc}); fix: correct the syntax at the position shown") from None
+    return parse_config(data, source=str(path))

@@ -1,0 +1,13 @@
+"""Domain exceptions. Each message says what was expected, what arrived and the likely fix."""
+
+
+class PipelineError(Exception):
+    """Base class for errors the command line reports without a traceback."""
+
+
+class ConfigError(PipelineError):
+    """A configuration file that cannot be turned into a valid run."""
+
+
+class RunFolderError(PipelineError):
+    """A run folder that cannot be created or would be overwritten."""

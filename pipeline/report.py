@@ -1,0 +1,259 @@
+"""Report stage: comparison tables as Markdown. Pure text generation; runfolder writes the files."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .accuracy import SQRT2
+from .config import AXES, Config
+from .predict import CaseResult
+
+# Printed values are rounded to 0.1 mm (+-0.05 mm); 0.15 mm leaves 0.1 mm for the model itself.
+PAPER_TOLERANCE_MM = 0.15
+# Relative agreement asked of the simulation against the published Sim column.
+PAPER_SIM_REL = 0.10
+
+
+def _f(v: float, nd: int = 2) -> str:
+    return "–" if v is None or (isinstance(v, float) and math.isnan(v)) else f"{v:.{nd}f}"
+
+
+def _counts(n) -> str:
+    return "/".join(str(int(x)) for x in n) if n is not None else "–"
+
+
+def counts_match(r: CaseResult) -> bool:
+    pub = r.published
+    return pub is not None and pub.n_points is not None and tuple(int(x) for x in r.n_per_plane) == pub.n_points
+
+
+def paper_differences(r: CaseResult) -> dict[str, np.ndarray]:
+    """|ours - published| in mm for the formula columns, per axis."""
+    pub = r.published
+    out = {}
+    if pub is None:
+        return out
+    for key, method in (("pro", "proposed"), ("pre", "present")):
+        vals = getattr(pub, f"{key}_mm")
+        if vals is not None:
+            out[key] = np.abs(r.sigma_mm[method] - np.asarray(vals))
+    return out
+
+
+def sim_ratio(r: CaseResult) -> np.ndarray | None:
+    """Our simulation / the published Sim column, per axis."""
+    if r.published is None or r.published.sim_mm is None:
+        return None
+    return r.sigma_mm["simulation"] / np.asarray(r.published.sim_mm)
+
+
+def single_trial_p(r: CaseResult) -> np.ndarray | None:
+    """Two-sided tail probability of the published Sim value among studies with one noise draw per point."""
+    if r.single_trial_rms_mm is None or r.published is None or r.published.sim_mm is None:
+        return None
+    t = r.single_trial_rms_mm
+    pub = np.asarray(r.published.sim_mm)
+    frac_below = (t < pub).mean(axis=0)
+    return 2 * np.minimum(frac_below, 1 - frac_below)
+
+
+def implied_centre_distance_m(pro_sigma_y_mm: float, c_mm: float, base_m: float, sigma_mm: float) -> float:
+    """Invert equation 15: the Yc (m) a published proposed sigma_Y implies."""
+    return math.sqrt(pro_sigma_y_mm * 1e-3 * c_mm * base_m / (SQRT2 * sigma_mm))
+
+
+def _explain(config: Config, r: CaseResult, case_index: int) -> list[str]:
+    """Evidence for every flagged difference of a case, computed, not asserted."""
+    lines: list[str] = []
+    pub = r.published
+    diffs = paper_differences(r)
+    flagged = {k: d for k, d in diffs.items() if np.any(d > PAPER_TOLERANCE_MM)}
+    ratio = sim_ratio(r)
+    sim_flag = ratio is not None and np.any(np.abs(ratio - 1) > PAPER_SIM_REL)
+    if not flagged and not sim_flag:
+        return lines
+    match = counts_match(r)
+    if not match and pub is not None and pub.n_points is not None:
+        lines.append(
+            f"visible counts differ: ours {_counts(r.n_per_plane)} from the geometry, paper {_counts(pub.n_points)}"
+        )
+    for key, d in flagged.items():
+        axes = ", ".join(a for a, x in zip(AXES, d) if x > PAPER_TOLERANCE_MM)
+        name = {"pro": "proposed", "pre": "present"}[key]
+        lines.append(f"{name} differs from the paper by more than {PAPER_TOLERANCE_MM} mm in σ{axes} (max {d.max():.2f} mm)")
+    if "pro" in flagged:
+        if r.proposed_with_paper_counts_mm is not None:
+            dd = np.abs(r.proposed_with_paper_counts_mm - np.asarray(pub.pro_mm)).max()
+            lines.append(
+                f"proposed with the paper's counts: {' / '.join(_f(v) for v in r.proposed_with_paper_counts_mm)} mm "
+                f"(max difference {dd:.2f} mm)"
+            )
+        if r.proposed_with_paper_inputs_mm is not None:
+            dd = np.abs(r.proposed_with_paper_inputs_mm - np.asarray(pub.pro_mm)).max()
+            pc = pub.coverage_m
+            ours = r.coverage_m
+            lines.append(
+                f"proposed with the paper's counts and printed coverage (H1B {pc.H1B:g}, H2B {pc.H2B:g}, V1B {pc.V1B:g}, "
+                f"V2B {pc.V2B:g} m; geometry gives {ours.h1b_m:g}, {ours.h2b_m:g}, {ours.v1b_m:g}, {ours.v2b_m:g}): "
+                f"{' / '.join(_f(v) for v in r.proposed_with_paper_inputs_mm)} mm (max difference {dd:.2f} mm)"
+            )
+        case = config.cases[case_index]
+        cam = config.camera(case.camera)
+        base = case.stations[1].position_m[0] - case.stations[0].position_m[0]
+        yc_pub = implied_centre_distance_m(pub.pro_mm[1], cam.principal_distance_mm, base, config.image_sigma_mm)
+        lo = implied_centre_distance_m(pub.pro_mm[1] - 0.05, cam.principal_distance_mm, base, config.image_sigma_mm)
+        hi = implied_centre_distance_m(pub.pro_mm[1] + 0.05, cam.principal_distance_mm, base, config.image_sigma_mm)
+        lines.append(
+            f"the printed Pro σY {pub.pro_mm[1]} mm implies Yc = {yc_pub:.2f} m ({lo:.2f}–{hi:.2f} m for the printed "
+            f"rounding); ours is {r.centre_distance_m:.2f} m"
+        )
+    if sim_flag:
+        p = single_trial_p(r)
+        band = r.single_trial_band_mm
+        axes = [a for a, x in zip(AXES, ratio) if abs(x - 1) > PAPER_SIM_REL]
+        parts = []
+        for a in axes:
+            k = AXES.index(a)
+            parts.append(
+                f"σ{a}: ours {_f(r.sigma_mm['simulation'][k])} (ratio {ratio[k]:.3f}), a one-draw study of these "
+                f"{int(r.n_per_plane.sum())} points gives {_f(band[0, k])}–{_f(band[1, k])} mm in 95 % of draws "
+                f"(published value's two-sided p = {p[k]:.3f})"
+            )
+        lines.append(
+            f"simulation differs from the published Sim by more than {PAPER_SIM_REL:.0%}: " + "; ".join(parts)
+        )
+    if pub is not None and pub.note:
+        lines.append(f"note: {pub.note}")
+    for n in r.notes:
+        lines.append(n)
+    return lines
+
+
+def predict_markdown(config: Config, results: list[CaseResult]) -> str:
+    has_pub = any(r.published is not None for r in results)
+    out = [f"# Accuracy prediction: {config.name}", ""]
+    out.append(
+        f"Image σ = {config.image_sigma_um:g} µm on every film coordinate; simulation: {config.simulation.trials} "
+        f"trials, seed {config.simulation.seed}. All σ in mm, RMS over the points seen on both photos."
+    )
+    out.append("")
+    overrides = [c for c in config.cases if c.coverage_mm is not None]
+    if overrides:
+        shown = sorted({(c.camera, tuple(c.coverage_mm)) for c in overrides})
+        desc = "; ".join(
+            f"{cam} {w:g} × {h:g} mm (format {config.camera(cam).format_mm[0]:g} × {config.camera(cam).format_mm[1]:g} mm)"
+            for cam, (w, h) in shown
+        )
+        out.append(f"Coverage override: {len(overrides)} case(s) count a point as covered inside {desc}.")
+        out.append("")
+    out.append(
+        "Methods: **present** eq. 1–3 at the mean plane distance; **proposed** eq. 12, 14, 15 on the "
+        "centre-of-gravity plane; **integration** eq. 16–18 (RMS of the per-point eq. 7–9; eq. 18 with (Yᵢ/c)², "
+        "not the printed (Yᵢ/B)²); **simulation** N(0, σ) image errors through eq. 4–6 "
+        "(± its Monte Carlo standard error); **covariance** rigorous least-squares intersection σ²(AᵀA)⁻¹."
+    )
+    out.append("")
+    for k, axis in enumerate(AXES):
+        out.append(f"## σ{axis} (mm)")
+        out.append("")
+        if has_pub:
+            out.append("| case | camera | points | paper points | simulation | paper Sim | proposed | paper Pro | "
+                       "present | paper Pre | integration | covariance |")
+            out.append("|---|---|---|---|---|---|---|---|---|---|---|---|")
+        else:
+            out.append("| case | camera | points | simulation | proposed | present | integration | covariance |")
+            out.append("|---|---|---|---|---|---|---|---|")
+        for r in results:
+            s = r.sigma_mm
+            sim = f"{_f(s['simulation'][k])} ± {_f(r.simulation_se_mm[k], 3)}" if not math.isnan(s["simulation"][k]) else "–"
+            if has_pub:
+                pub = r.published
+                d = paper_differences(r)
+                ratio = sim_ratio(r)
+
+                def flag(key: str, _d=d) -> str:
+                    return " ⚠" if key in _d and _d[key][k] > PAPER_TOLERANCE_MM else ""
+
+                sim_flag = " ⚠" if ratio is not None and abs(ratio[k] - 1) > PAPER_SIM_REL else ""
+                pv = (lambda name: _f(getattr(pub, name)[k], 1) if pub is not None and getattr(pub, name) is not None else "–")
+                cnt_flag = "" if counts_match(r) or pub is None else " ≠"
+                out.append(
+                    f"| {r.name} | {r.camera} | {_counts(r.n_per_plane)}{cnt_flag} | "
+                    f"{_counts(pub.n_points) if pub is not None else '–'} | {sim}{sim_flag} | {pv('sim_mm')} | "
+                    f"{_f(s['proposed'][k])}{flag('pro')} | {pv('pro_mm')} | {_f(s['present'][k])}{flag('pre')} | "
+                    f"{pv('pre_mm')} | {_f(s['integration'][k])} | {_f(s['covariance'][k])} |"
+                )
+            else:
+                out.append(
+                    f"| {r.name} | {r.camera} | {_counts(r.n_per_plane)} | {sim} | {_f(s['proposed'][k])} | "
+                    f"{_f(s['present'][k])} | {_f(s['integration'][k])} | {_f(s['covariance'][k])} |"
+                )
+        out.append("")
+    if has_pub:
+        out.append("⚠: more than ±0.15 mm from the published formula value, or more than 10 % from the published "
+                   "Sim; ≠: visible counts differ from the published ones.")
+        out.append("")
+    out.extend(_summary(results))
+    explained = [(r, _explain(config, r, i)) for i, r in enumerate(results)]
+    explained = [(r, lines) for r, lines in explained if lines]
+    plain_notes = [r for r in results if r.notes and r.published is None]
+    if explained or plain_notes:
+        out.append("## Differences and notes, case by case")
+        out.append("")
+        for r, lines in explained:
+            out.append(f"**Case {r.name}**")
+            out.append("")
+            out.extend(f"- {line}" for line in lines)
+            out.append("")
+        for r in plain_notes:
+            out.append(f"**Case {r.name}**")
+            out.append("")
+            out.extend(f"- {n}" for n in r.notes)
+            out.append("")
+    return "\n".join(out).rstrip() + "\n"
+
+
+def _summary(results: list[CaseResult]) -> list[str]:
+    """Agreement figures across cases."""
+    out = ["## Agreement", ""]
+    sim = np.array([r.sigma_mm["simulation"] for r in results])
+    cov = np.array([r.sigma_mm["covariance"] for r in results])
+    integ = np.array([r.sigma_mm["integration"] for r in results])
+    ok = ~np.isnan(sim).any(axis=1)
+    if ok.any():
+        rc = np.abs(sim[ok] / cov[ok] - 1).max()
+        ri = np.abs(sim[ok] / integ[ok] - 1).max()
+        out.append(f"- simulation vs covariance: max |ratio − 1| = {rc:.2%} over {int(ok.sum())} cases")
+        out.append(f"- simulation vs integration: max |ratio − 1| = {ri:.2%}")
+    matched = [r for r in results if counts_match(r)]
+    if any(r.published is not None for r in results):
+        out.append(
+            f"- visible counts equal to the published ones in {len(matched)} of {len(results)} cases "
+            f"({', '.join(r.name for r in matched) or 'none'})"
+        )
+        for key, name in (("pro", "proposed"), ("pre", "present")):
+            d = [paper_differences(r).get(key) for r in matched]
+            d = [x.max() for x in d if x is not None]
+            if d:
+                out.append(f"- {name} vs paper, cases with equal counts: max |difference| = {max(d):.3f} mm")
+        ratios = [(r, sim_ratio(r)) for r in results]
+        ratios = [(r, x) for r, x in ratios if x is not None and not np.isnan(x).any()]
+        if ratios:
+            worst = max(ratios, key=lambda t: np.abs(t[1] - 1).max())
+            inside = sum(bool(np.all(np.abs(x - 1) <= PAPER_SIM_REL)) for _, x in ratios)
+            out.append(
+                f"- simulation vs paper Sim: within {PAPER_SIM_REL:.0%} on all axes in {inside} of {len(ratios)} cases; "
+                f"worst case {worst[0].name} (ratios {' / '.join(f'{v:.3f}' for v in worst[1])})"
+            )
+            pvals = [single_trial_p(r) for r, _ in ratios]
+            pvals = [p for p in pvals if p is not None]
+            if pvals:
+                allp = np.concatenate(pvals)
+                out.append(
+                    f"- the published Sim values, read as one-noise-draw studies: {int((allp < 0.05).sum())} of "
+                    f"{allp.size} axis values outside the central 95 % of such studies (5 % expected by chance)"
+                )
+    out.append("")
+    return out

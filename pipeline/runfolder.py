@@ -1,0 +1,131 @@
+"""The run folder: creation, atomic writes, the record of exact inputs. The only module that knows file layout.
+
+    outputs/<run>/
+      config.resolved.yaml  versions.json  comparison.csv  report.md
+"""
+
+from __future__ import annotations
+
+import contextlib
+import csv
+import io
+import json
+import math
+import os
+import platform
+import sys
+import tempfile
+from collections.abc import Callable, Iterator
+from datetime import datetime
+from importlib import metadata
+from pathlib import Path
+
+import yaml
+
+from .config import Config
+from .errors import RunFolderError
+
+REPO_ROOT = Path(__file__).resolve().parent.parent
+DEFAULT_OUTPUTS = REPO_ROOT / "outputs"
+
+# Packages whose versions can change a result; recorded in versions.json.
+_TRACKED = ("numpy", "scipy", "pydantic", "PyYAML", "mitsuba", "drjit", "opencv-contrib-python-headless", "OpenEXR")
+
+
+def prepare(out_dir: str | Path | None, stem: str, overwrite: bool = False) -> Path:
+    """Create the run folder.
+
+    out_dir None: a new folder outputs/<stem>-<timestamp>. An existing non-empty folder is refused unless
+    `overwrite`, so no earlier run is replaced silently.
+    """
+    if out_dir is None:
+        stamp = datetime.now().strftime("%Y%m%d-%H%M%S")
+        path = DEFAULT_OUTPUTS / f"{stem}-{stamp}"
+        k = 2
+        while path.exists():
+            path = DEFAULT_OUTPUTS / f"{stem}-{stamp}-{k}"
+            k += 1
+    else:
+        path = Path(out_dir)
+        if path.exists() and not path.is_dir():
+            raise RunFolderError(f"{path}: expected a folder for the run, found a file; fix: choose another --out")
+        if path.is_dir() and any(path.iterdir()) and not overwrite:
+            raise RunFolderError(
+                f"{path}: the folder already holds a run; fix: choose another --out, or pass --overwrite to replace it"
+            )
+    path.mkdir(parents=True, exist_ok=True)
+    return path
+
+
+def write_text(path: Path, text: str) -> None:
+    """Write a file atomically: a crash leaves the old file or the new one, never half of either."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8", newline="") as fh:
+            fh.write(text)
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(tmp)
+        raise
+
+
+def _cell(v: object) -> str:
+    if isinstance(v, float):
+        return "" if math.isnan(v) else f"{v:.6f}"
+    return str(v)
+
+
+def write_csv(path: Path, rows: list[dict[str, object]]) -> None:
+    """Rows may differ in keys (e.g. published columns only for some cases); the header is their union in
+    first-seen order and missing cells stay empty. Floats are written with 6 decimals so that the same config
+    gives a byte-identical file."""
+    header: list[str] = []
+    for row in rows:
+        header.extend(k for k in row if k not in header)
+    buf = io.StringIO()
+    writer = csv.writer(buf, lineterminator="\n")
+    writer.writerow(header)
+    for row in rows:
+        writer.writerow([_cell(row[k]) if k in row else "" for k in header])
+    write_text(path, buf.getvalue())
+
+
+def versions() -> dict[str, str]:
+    out = {"python": sys.version.split()[0], "platform": platform.platform()}
+    for name in _TRACKED:
+        try:
+            out[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            continue
+    try:
+        out["pipeline"] = metadata.version("pipeline")
+    except metadata.PackageNotFoundError:
+        out["pipeline"] = "source tree"
+    return out
+
+
+def write_inputs(run_dir: Path, config: Config) -> None:
+    """config.resolved.yaml (the config after defaults) and versions.json."""
+    write_text(run_dir / "config.resolved.yaml", yaml.safe_dump(config.resolved(), sort_keys=False))
+    write_text(run_dir / "versions.json", json.dumps(versions(), indent=2) + "\n")
+
+
+@contextlib.contextmanager
+def progress_bar(label: str, total: int, enabled: bool = True) -> Iterator[Callable[[str], None]]:
+    """A rich progress bar on stderr; yields advance(item_name)."""
+    if not enabled:
+        yield lambda _name: None
+        return
+    from rich.console import Console
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    columns = (TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn())
+    with Progress(*columns, console=Console(stderr=True), transient=False) as prog:
+        task = prog.add_task(label, total=total)
+
+        def advance(name: str) -> None:
+            prog.update(task, advance=1, description=f"{label} [dim]{name}[/dim]")
+
+        yield advance
