@@ -79,6 +79,9 @@ cases:
       sim_mm: [4.5, 15.6, 4.6]
       pro_mm: [4.5, 15.7, 4.5]
       pre_mm: [1.1, 15.5, 1.1]
+      note: >-
+        the printed counts repeat those of case 12, and the printed coverage (H1B -10, H2B 12 m) is narrower
+        than the 117 mm format gives at Y0 = 22.6 m
   - name: "6"
     camera: P-31
     coverage_mm: [117, 117]

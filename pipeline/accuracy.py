@@ -35,6 +35,21 @@ def present_sigma_m(mean_distance_m: float, c_mm: float, base_m: float, sigma_mm
     return np.array([planimetric, depth, planimetric])
 
 
+# --- the normal-case intersection ----------------------------------------------------------------------------
+
+
+def normal_case_intersection_m(
+    x1_mm: np.ndarray, z1_mm: np.ndarray, x2_mm: np.ndarray, z2_mm: np.ndarray, base_m: float, c_mm: float
+) -> np.ndarray:
+    """Equations 4-6: (3, N) object coordinates relative to station 1 as (X - X01, Y0 - Y, Z - Z0) in m.
+
+    The paper writes Y relative to the station, which is negative; here the second row is the (positive)
+    object distance. Equation 5 as printed reads Y_i / 2; the c of equation 4 belongs there too.
+    """
+    distance = base_m * c_mm / (x1_mm - x2_mm)
+    return np.stack([distance * x1_mm / c_mm, distance, distance * (z1_mm + z2_mm) / (2 * c_mm)])
+
+
 # --- per-point formulas -------------------------------------------------------------------------------------
 
 

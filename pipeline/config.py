@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any
 
 import numpy as np
 import yaml
@@ -278,6 +278,9 @@ def _describe(err: dict[str, Any]) -> str:
     found = err.get("input")
     if kind == "extra_forbidden":
         return f"{loc}: unknown key (found {found!r}); fix: check its spelling against docs/config.md"
+    if kind == "missing" and err["loc"] and isinstance(err["loc"][-1], int):
+        parent = _format_loc(tuple(err["loc"][:-1]))
+        return f"{parent}: too few values (no item [{err['loc'][-1]}]); fix: give every value, e.g. [X, Y, Z]"
     if kind == "missing":
         return f"{loc}: required key is missing; fix: add it (see configs/paper_table1.yaml)"
     msg = err["msg"].removeprefix("Value error, ")

@@ -159,3 +159,43 @@ def is_normal_case(e1: Exposure, e2: Exposure) -> bool:
         and np.allclose(e2.cam_from_object, eye, atol=1e-12)
         and e1.c_mm == e2.c_mm
     )
+
+
+def intersect_lsq(
+    exposures: list[Exposure], film_mm: np.ndarray, iterations: int = 10, tol_m: float = 1e-10
+) -> np.ndarray:
+    """Least-squares intersection of the rays of each point seen on k photos (Gauss-Newton on collinearity).
+
+    film_mm: (N, k, 2) observed film (x, z) per point and photo. Returns (N, 3) object points in m.
+    Starts from the midpoint of the closest approach of the first two rays, which is within the noise of the
+    solution, so a few iterations converge to machine precision.
+    """
+    n, k, _ = film_mm.shape
+    # ray directions in the object frame: camera-frame direction (x, -c, z) rotated back
+    dirs = []
+    for j, e in enumerate(exposures):
+        d_cam = np.column_stack([film_mm[:, j, 0], np.full(n, -e.c_mm), film_mm[:, j, 1]])
+        dirs.append(d_cam @ e.cam_from_object)  # object_from_cam = cam_from_object.T
+    p1, p2 = exposures[0].position_m, exposures[1].position_m
+    d1, d2 = dirs[0], dirs[1]
+    w = p1 - p2
+    a, b, c = (d1 * d1).sum(1), (d1 * d2).sum(1), (d2 * d2).sum(1)
+    d, e_ = d1 @ w, d2 @ w
+    den = a * c - b * b
+    s = (b * e_ - c * d) / den
+    t = (a * e_ - b * d) / den
+    pts = 0.5 * ((p1 + s[:, None] * d1) + (p2 + t[:, None] * d2))
+    for _ in range(iterations):
+        res = []
+        jac = []
+        for j, e in enumerate(exposures):
+            f, _depth = project_film_mm(e, pts)
+            res.append(film_mm[:, j, :] - f)
+            jac.append(film_jacobian_mm_per_m(e, pts))
+        r = np.concatenate(res, axis=1)  # (N, 2k)
+        a_ = np.concatenate(jac, axis=1)  # (N, 2k, 3)
+        step = np.linalg.solve(np.einsum("nki,nkj->nij", a_, a_), np.einsum("nki,nk->ni", a_, r)[..., None])[..., 0]
+        pts = pts + step
+        if np.abs(step).max() < tol_m:
+            break
+    return pts

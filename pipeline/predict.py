@@ -7,7 +7,7 @@ folder (comparison.csv, report.md, config.resolved.yaml, versions.json).
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -39,7 +39,6 @@ class CaseResult:
     # the proposed formulas re-evaluated with the paper's own inputs, to explain differences
     proposed_with_paper_counts_mm: np.ndarray | None = None
     proposed_with_paper_inputs_mm: np.ndarray | None = None
-    extra: dict[str, float] = field(default_factory=dict)
 
 
 def _nan3() -> np.ndarray:
@@ -116,15 +115,21 @@ def predict_case(
         pub = case.published
         if pub is not None and pub.n_points is not None and sum(pub.n_points) > 0:
             counts = np.asarray(pub.n_points)
-            pro_paper_counts = 1e3 * accuracy.proposed_sigma_m(
-                coverage, plane_dist_m[far], plane_dist_m, counts, c_mm, base_m, sigma_mm
-            ).sigma_m
+            pro_paper_counts = (
+                1e3
+                * accuracy.proposed_sigma_m(
+                    coverage, plane_dist_m[far], plane_dist_m, counts, c_mm, base_m, sigma_mm
+                ).sigma_m
+            )
             pc = pub.coverage_m
             if pc is not None and None not in (pc.H1B, pc.H2B, pc.V1B, pc.V2B):
                 paper_cov = accuracy.Coverage(pc.H1B, pc.H2B, pc.V1B, pc.V2B)
-                pro_paper_inputs = 1e3 * accuracy.proposed_sigma_m(
-                    paper_cov, plane_dist_m[far], plane_dist_m, counts, c_mm, base_m, sigma_mm
-                ).sigma_m
+                pro_paper_inputs = (
+                    1e3
+                    * accuracy.proposed_sigma_m(
+                        paper_cov, plane_dist_m[far], plane_dist_m, counts, c_mm, base_m, sigma_mm
+                    ).sigma_m
+                )
 
     sim = accuracy.simulate_normal_case(
         view.film1_mm[view.visible], view.film2_mm[view.visible], rel, base_m, c_mm, sigma_mm,

@@ -82,7 +82,9 @@ def _explain(config: Config, r: CaseResult, case_index: int) -> list[str]:
     for key, d in flagged.items():
         axes = ", ".join(a for a, x in zip(AXES, d) if x > PAPER_TOLERANCE_MM)
         name = {"pro": "proposed", "pre": "present"}[key]
-        lines.append(f"{name} differs from the paper by more than {PAPER_TOLERANCE_MM} mm in σ{axes} (max {d.max():.2f} mm)")
+        lines.append(
+            f"{name} differs from the paper by more than {PAPER_TOLERANCE_MM} mm in σ{axes} (max {d.max():.2f} mm)"
+        )
     if "pro" in flagged:
         if r.proposed_with_paper_counts_mm is not None:
             dd = np.abs(r.proposed_with_paper_counts_mm - np.asarray(pub.pro_mm)).max()
@@ -121,9 +123,7 @@ def _explain(config: Config, r: CaseResult, case_index: int) -> list[str]:
                 f"{int(r.n_per_plane.sum())} points gives {_f(band[0, k])}–{_f(band[1, k])} mm in 95 % of draws "
                 f"(published value's two-sided p = {p[k]:.3f})"
             )
-        lines.append(
-            f"simulation differs from the published Sim by more than {PAPER_SIM_REL:.0%}: " + "; ".join(parts)
-        )
+        lines.append(f"simulation differs from the published Sim by more than {PAPER_SIM_REL:.0%}: " + "; ".join(parts))
     if pub is not None and pub.note:
         lines.append(f"note: {pub.note}")
     for n in r.notes:
@@ -159,41 +159,21 @@ def predict_markdown(config: Config, results: list[CaseResult]) -> str:
         out.append(f"## σ{axis} (mm)")
         out.append("")
         if has_pub:
-            out.append("| case | camera | points | paper points | simulation | paper Sim | proposed | paper Pro | "
-                       "present | paper Pre | integration | covariance |")
+            out.append(
+                "| case | camera | points | paper points | simulation | paper Sim | proposed | paper Pro | "
+                "present | paper Pre | integration | covariance |"
+            )
             out.append("|---|---|---|---|---|---|---|---|---|---|---|---|")
         else:
             out.append("| case | camera | points | simulation | proposed | present | integration | covariance |")
             out.append("|---|---|---|---|---|---|---|---|")
-        for r in results:
-            s = r.sigma_mm
-            sim = f"{_f(s['simulation'][k])} ± {_f(r.simulation_se_mm[k], 3)}" if not math.isnan(s["simulation"][k]) else "–"
-            if has_pub:
-                pub = r.published
-                d = paper_differences(r)
-                ratio = sim_ratio(r)
-
-                def flag(key: str, _d=d) -> str:
-                    return " ⚠" if key in _d and _d[key][k] > PAPER_TOLERANCE_MM else ""
-
-                sim_flag = " ⚠" if ratio is not None and abs(ratio[k] - 1) > PAPER_SIM_REL else ""
-                pv = (lambda name: _f(getattr(pub, name)[k], 1) if pub is not None and getattr(pub, name) is not None else "–")
-                cnt_flag = "" if counts_match(r) or pub is None else " ≠"
-                out.append(
-                    f"| {r.name} | {r.camera} | {_counts(r.n_per_plane)}{cnt_flag} | "
-                    f"{_counts(pub.n_points) if pub is not None else '–'} | {sim}{sim_flag} | {pv('sim_mm')} | "
-                    f"{_f(s['proposed'][k])}{flag('pro')} | {pv('pro_mm')} | {_f(s['present'][k])}{flag('pre')} | "
-                    f"{pv('pre_mm')} | {_f(s['integration'][k])} | {_f(s['covariance'][k])} |"
-                )
-            else:
-                out.append(
-                    f"| {r.name} | {r.camera} | {_counts(r.n_per_plane)} | {sim} | {_f(s['proposed'][k])} | "
-                    f"{_f(s['present'][k])} | {_f(s['integration'][k])} | {_f(s['covariance'][k])} |"
-                )
+        out.extend(_table_row(r, k, has_pub) for r in results)
         out.append("")
     if has_pub:
-        out.append("⚠: more than ±0.15 mm from the published formula value, or more than 10 % from the published "
-                   "Sim; ≠: visible counts differ from the published ones.")
+        out.append(
+            "⚠: more than ±0.15 mm from the published formula value, or more than 10 % from the published "
+            "Sim; ≠: visible counts differ from the published ones."
+        )
         out.append("")
     out.extend(_summary(results))
     explained = [(r, _explain(config, r, i)) for i, r in enumerate(results)]
@@ -213,6 +193,37 @@ def predict_markdown(config: Config, results: list[CaseResult]) -> str:
             out.extend(f"- {n}" for n in r.notes)
             out.append("")
     return "\n".join(out).rstrip() + "\n"
+
+
+def _table_row(r: CaseResult, k: int, has_pub: bool) -> str:
+    """One Markdown row of the axis-k table; ⚠ marks a difference beyond the stated tolerances."""
+    s = r.sigma_mm
+    sim = "–" if math.isnan(s["simulation"][k]) else f"{_f(s['simulation'][k])} ± {_f(r.simulation_se_mm[k], 3)}"
+    if not has_pub:
+        return (
+            f"| {r.name} | {r.camera} | {_counts(r.n_per_plane)} | {sim} | {_f(s['proposed'][k])} | "
+            f"{_f(s['present'][k])} | {_f(s['integration'][k])} | {_f(s['covariance'][k])} |"
+        )
+    pub = r.published
+    d = paper_differences(r)
+    ratio = sim_ratio(r)
+
+    def flag(key: str) -> str:
+        return " ⚠" if key in d and d[key][k] > PAPER_TOLERANCE_MM else ""
+
+    def paper(name: str) -> str:
+        vals = getattr(pub, name) if pub is not None else None
+        return _f(vals[k], 1) if vals is not None else "–"
+
+    sim_flag = " ⚠" if ratio is not None and abs(ratio[k] - 1) > PAPER_SIM_REL else ""
+    cnt_flag = "" if pub is None or counts_match(r) else " ≠"
+    pub_counts = _counts(pub.n_points) if pub is not None else "–"
+    return (
+        f"| {r.name} | {r.camera} | {_counts(r.n_per_plane)}{cnt_flag} | {pub_counts} | {sim}{sim_flag} | "
+        f"{paper('sim_mm')} | {_f(s['proposed'][k])}{flag('pro')} | {paper('pro_mm')} | "
+        f"{_f(s['present'][k])}{flag('pre')} | {paper('pre_mm')} | {_f(s['integration'][k])} | "
+        f"{_f(s['covariance'][k])} |"
+    )
 
 
 def _summary(results: list[CaseResult]) -> list[str]:

@@ -1,7 +1,7 @@
 """The run folder: creation, atomic writes, the record of exact inputs. The only module that knows file layout.
 
-    outputs/<run>/
-      config.resolved.yaml  versions.json  comparison.csv  report.md
+outputs/<run>/
+  config.resolved.yaml  versions.json  comparison.csv  report.md
 """
 
 from __future__ import annotations

@@ -1,0 +1,112 @@
+"""Config loading: valid configs resolve, bad ones fail with the key path, what was expected and what was found."""
+
+import copy
+
+import pytest
+import yaml
+
+from pipeline.config import load_config, parse_config
+from pipeline.errors import ConfigError
+
+MINIMAL = {
+    "cases": [
+        {
+            "name": "a",
+            "camera": "C-120",
+            "stations": [{"position_m": [11.4, 20, 2]}, {"position_m": [12.6, 20, 2]}],
+        }
+    ]
+}
+
+
+def _with(**changes):
+    data = copy.deepcopy(MINIMAL)
+    case = data["cases"][0]
+    for key, value in changes.items():
+        if key.startswith("case_"):
+            case[key[5:]] = value
+        else:
+            data[key] = value
+    return data
+
+
+def test_minimal_config_gets_the_documented_defaults():
+    cfg = parse_config(MINIMAL)
+    assert cfg.image_sigma_um == 5.0
+    assert cfg.simulation.trials == 10_000
+    assert cfg.test_object.planes_y_m == (0.0, 2.0, 3.0)
+    cam = cfg.camera("C-120")
+    assert (cam.principal_distance_mm, cam.format_mm) == (64.0, (80.0, 60.0))
+    assert cfg.camera("P-31").format_mm == (117.0, 90.0)
+    assert len(cfg.test_object.x_m.values()) == 25 and len(cfg.test_object.z_m.values()) == 8
+
+
+def test_custom_camera_from_a_preset_overrides_fields():
+    cfg = parse_config(_with(cameras={"fine": {"preset": "P-31", "pixel_pitch_um": 4}}, case_camera="fine"))
+    cam = cfg.camera("fine")
+    assert (cam.principal_distance_mm, cam.pixel_pitch_um, cam.name) == (100.0, 4.0, "fine")
+    resolved = cfg.resolved()
+    assert resolved["cameras"]["fine"]["pixel_pitch_um"] == 4.0
+    assert parse_config(resolved) == cfg  # the resolved config loads back to the same run
+
+
+@pytest.mark.parametrize(
+    ("data", "pattern"),
+    [
+        (_with(case_camera="C-12"), r"cases\[0\]\.camera: expected one of \['C-120', 'P-31'\].*found 'C-12'"),
+        (
+            _with(case_stations=[{"position_m": [0, 1, 2]}]),
+            r"cases\[0\]\.stations: expected exactly 2 stations \(a stereo pair\), found 1",
+        ),
+        (_with(image_sigma_um=-1), r"image_sigma_um: Input should be greater than 0; found -1"),
+        (_with(simulation={"trials": 1}), r"simulation\.trials: Input should be greater than or equal to 2; found 1"),
+        (_with(simulaton={"trials": 10}), r"simulaton: unknown key .*fix: check its spelling"),
+        (_with(case_coverage_mm=[80, 0]), r"cases\[0\]\.coverage_mm: expected a positive width and height"),
+        ({"name": "x"}, r"cases: required key is missing"),
+        (
+            _with(case_stations=[{"position_m": [0, 1]}, {"position_m": [1, 1, 2]}]),
+            r"cases\[0\]\.stations\[0\]\.position_m: too few values \(no item \[2\]\)",
+        ),
+        (_with(cameras={"x": {"preset": "RC-30"}}), r"expected preset one of \['C-120', 'P-31'\], found 'RC-30'"),
+    ],
+)
+def test_bad_configs_fail_with_path_expected_and_found(data, pattern):
+    with pytest.raises(ConfigError, match=pattern):
+        parse_config(data, source="t.yaml")
+
+
+def test_duplicate_case_names_and_count_mismatch():
+    data = copy.deepcopy(MINIMAL)
+    data["cases"].append(copy.deepcopy(data["cases"][0]))
+    with pytest.raises(ConfigError, match=r"expected unique case names, found duplicates \['a'\]"):
+        parse_config(data)
+    bad = _with(case_published={"n_points": [1, 2]})
+    with pytest.raises(ConfigError, match=r"published\.n_points: expected 3 counts \(one per plane\), found 2"):
+        parse_config(bad)
+
+
+def test_file_level_errors(tmp_path):
+    with pytest.raises(ConfigError, match=r"expected a YAML config file, found nothing there"):
+        load_config(tmp_path / "missing.yaml")
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("cases: [\n")
+    with pytest.raises(ConfigError, match=r"not valid YAML"):
+        load_config(bad)
+    lst = tmp_path / "list.yaml"
+    lst.write_text(yaml.safe_dump([1, 2]))
+    with pytest.raises(ConfigError, match=r"expected a mapping at the top level .* found list"):
+        load_config(lst)
+
+
+def test_yaml_tags_are_not_executed(tmp_path):
+    evil = tmp_path / "evil.yaml"
+    evil.write_text("name: !!python/object/apply:os.system ['echo hi']\ncases: []\n")
+    with pytest.raises(ConfigError, match=r"not valid YAML"):
+        load_config(evil)
+
+
+def test_paper_config_has_the_20_cases(paper_config):
+    assert [c.name for c in paper_config.cases] == [str(i) for i in range(1, 21)]
+    assert {c.camera for c in paper_config.cases[:10]} == {"P-31"}
+    assert {c.camera for c in paper_config.cases[10:]} == {"C-120"}
+    assert all(c.published is not None and c.published.sim_mm is not None for c in paper_config.cases)
