@@ -97,7 +97,8 @@ def _explain(config: Config, r: CaseResult, case_index: int) -> list[str]:
             pc = pub.coverage_m
             ours = r.coverage_m
             lines.append(
-                f"proposed with the paper's counts and printed coverage (H1B {pc.H1B:g}, H2B {pc.H2B:g}, V1B {pc.V1B:g}, "
+                f"proposed with the paper's counts and printed coverage (H1B {pc.H1B:g}, H2B {pc.H2B:g}, "
+                f"V1B {pc.V1B:g}, "
                 f"V2B {pc.V2B:g} m; geometry gives {ours.h1b_m:g}, {ours.h2b_m:g}, {ours.v1b_m:g}, {ours.v2b_m:g}): "
                 f"{' / '.join(_f(v) for v in r.proposed_with_paper_inputs_mm)} mm (max difference {dd:.2f} mm)"
             )
@@ -143,7 +144,7 @@ def predict_markdown(config: Config, results: list[CaseResult]) -> str:
     if overrides:
         shown = sorted({(c.camera, tuple(c.coverage_mm)) for c in overrides})
         desc = "; ".join(
-            f"{cam} {w:g} × {h:g} mm (format {config.camera(cam).format_mm[0]:g} × {config.camera(cam).format_mm[1]:g} mm)"
+            f"{cam} {w:g} × {h:g} mm (format {'{:g} × {:g}'.format(*config.camera(cam).format_mm)} mm)"
             for cam, (w, h) in shown
         )
         out.append(f"Coverage override: {len(overrides)} case(s) count a point as covered inside {desc}.")
@@ -255,7 +256,8 @@ def _summary(results: list[CaseResult]) -> list[str]:
             worst = max(ratios, key=lambda t: np.abs(t[1] - 1).max())
             inside = sum(bool(np.all(np.abs(x - 1) <= PAPER_SIM_REL)) for _, x in ratios)
             out.append(
-                f"- simulation vs paper Sim: within {PAPER_SIM_REL:.0%} on all axes in {inside} of {len(ratios)} cases; "
+                f"- simulation vs paper Sim: within {PAPER_SIM_REL:.0%} on all axes in {inside} of {len(ratios)} "
+                f"cases; "
                 f"worst case {worst[0].name} (ratios {' / '.join(f'{v:.3f}' for v in worst[1])})"
             )
             pvals = [single_trial_p(r) for r, _ in ratios]

@@ -6,7 +6,8 @@ import pytest
 
 from pipeline import accuracy
 from pipeline.config import CameraConfig, StationConfig
-from pipeline.geometry import Exposure, film_jacobian_mm_per_m, intersect_lsq, project_film_mm
+from pipeline.geometry import Exposure, film_jacobian_mm_per_m, project_film_mm
+from pipeline.triangulate import intersect_lsq
 
 
 def test_s2_unit_at_stations_and_half_at_midpoint():
@@ -94,9 +95,7 @@ def test_covariance_equals_per_point_formulas_in_the_normal_case():
     e1 = Exposure.from_station(_camera(), StationConfig(position_m=(2.0, y0, 2.0)), None)
     e2 = Exposure.from_station(_camera(), StationConfig(position_m=(2.0 + base, y0, 2.0)), None)
     pts = rng.uniform([0, 0, 0], [10, 3, 14], (40, 3))
-    cov = accuracy.intersection_covariance_m2(
-        [film_jacobian_mm_per_m(e1, pts), film_jacobian_mm_per_m(e2, pts)], 0.005
-    )
+    cov = accuracy.intersection_covariance_m2([film_jacobian_mm_per_m(e1, pts), film_jacobian_mm_per_m(e2, pts)], 0.005)
     per_point = accuracy.per_point_sigma_m(pts[:, 0] - 2.0, y0 - pts[:, 1], pts[:, 2] - 2.0, 100.0, base, 0.005)
     np.testing.assert_allclose(np.sqrt(np.diagonal(cov, axis1=1, axis2=2)), per_point, rtol=1e-9)
 
@@ -151,11 +150,9 @@ def test_monte_carlo_least_squares_intersection_matches_covariance_on_random_con
     trials = 4000
     f = np.stack([project_film_mm(e1, pts)[0], project_film_mm(e2, pts)[0]], axis=1)  # (5, 2, 2)
     noisy = f[None] + sigma * rng.standard_normal((trials,) + f.shape)
-    est = intersect_lsq([e1, e2], noisy.reshape(-1, 2, 2)).reshape(trials, 5, 3)
+    est = intersect_lsq([e1, e2], noisy.reshape(-1, 2, 2)).points_m.reshape(trials, 5, 3)
     err = est - pts[None]
-    cov = accuracy.intersection_covariance_m2(
-        [film_jacobian_mm_per_m(e1, pts), film_jacobian_mm_per_m(e2, pts)], sigma
-    )
+    cov = accuracy.intersection_covariance_m2([film_jacobian_mm_per_m(e1, pts), film_jacobian_mm_per_m(e2, pts)], sigma)
     emp_var = (err**2).mean(axis=0)  # (5, 3)
     pred_var = np.diagonal(cov, axis1=1, axis2=2)
     # the variance estimate of 4000 normal draws has relative standard error sqrt(2/4000) = 2.2 %;

@@ -1,0 +1,78 @@
+"""Triangulation estimators and the measured-vs-predicted statistics."""
+
+import numpy as np
+import pytest
+
+from pipeline import compare
+from pipeline.accuracy import intersection_covariance_m2
+from pipeline.config import CameraConfig, StationConfig
+from pipeline.geometry import Exposure, film_jacobian_mm_per_m, project_film_mm
+from pipeline.triangulate import intersect_lsq, normal_case
+
+CAM = CameraConfig(name="t", principal_distance_mm=64.0, format_mm=(80.0, 80.0))
+
+
+def _pair(rotated=False):
+    r1, r2 = ((2, -8, 1), (-1, 9, -2)) if rotated else ((0, 0, 0), (0, 0, 0))
+    e1 = Exposure.from_station(CAM, StationConfig(position_m=(0.0, 12.0, 2.0), rotation_deg=r1), None)
+    e2 = Exposure.from_station(
+        CAM, StationConfig(position_m=(1.2 if not rotated else 3.0, 12.0, 2.0), rotation_deg=r2), None
+    )
+    return e1, e2
+
+
+def test_normal_case_equations_and_lsq_agree_without_noise():
+    e1, e2 = _pair()
+    pts = np.random.default_rng(0).uniform([0, 0, 0], [2, 3, 6], (30, 3))
+    f1, f2 = project_film_mm(e1, pts)[0], project_film_mm(e2, pts)[0]
+    np.testing.assert_allclose(normal_case(e1, e2, f1, f2), pts, atol=1e-9)
+    lsq = intersect_lsq([e1, e2], np.stack([f1, f2], axis=1))
+    np.testing.assert_allclose(lsq.points_m, pts, atol=1e-9)
+    assert np.abs(lsq.residuals_mm).max() < 1e-9 and lsq.redundancy == 1
+
+
+def test_lsq_covariance_and_residual_sigma_under_noise():
+    e1, e2 = _pair(rotated=True)
+    rng = np.random.default_rng(1)
+    pts = rng.uniform([0, 0, 0], [3, 2, 4], (400, 3))
+    sigma = 0.005
+    f = np.stack([project_film_mm(e1, pts)[0], project_film_mm(e2, pts)[0]], axis=1)
+    noisy = f + sigma * rng.standard_normal(f.shape)
+    lsq = intersect_lsq([e1, e2], noisy, sigma_mm=sigma)
+    # the a-priori covariance at the solution: sigma^2 (A^T A)^-1 with A the Jacobian there
+    at = lsq.points_m
+    expected = intersection_covariance_m2([film_jacobian_mm_per_m(e1, at), film_jacobian_mm_per_m(e2, at)], sigma)
+    np.testing.assert_allclose(lsq.cov_m2, expected, rtol=1e-8)
+    # 400 residual dof: the estimate's relative standard error is 1/sqrt(800) = 3.5 %; allow 4 of those
+    assert compare.sigma_from_residuals_mm(lsq.residuals_mm, lsq.redundancy) == pytest.approx(sigma, rel=0.14)
+    assert compare.sigma_from_truth_mm(noisy, f) == pytest.approx(sigma, rel=0.05)
+
+
+def test_effective_dof_of_equal_variances_is_the_count():
+    v = np.ones((50, 3))
+    np.testing.assert_allclose(compare.effective_dof(v, repetitions=4), 200)
+    # a single dominant point carries ~1 degree of freedom
+    v[0] = 1e6
+    assert compare.effective_dof(v)[0] == pytest.approx(1.0, rel=1e-3)
+
+
+def test_ratio_interval_covers_95_percent_with_unequal_variances():
+    """Seeded Monte Carlo of the whole statistic: heterogeneous per-point sigmas, RMS over 60 points."""
+    rng = np.random.default_rng(5)
+    s = rng.uniform(0.5, 3.0, (60, 3))
+    pred = np.sqrt(np.mean(s**2, axis=0))
+    nu = compare.effective_dof(s**2)
+    trials = 20_000
+    err = s[None] * rng.standard_normal((trials, 60, 3))
+    ratio = np.sqrt(np.mean(err**2, axis=1)) / pred
+    lo, hi = compare.ratio_interval(nu)
+    coverage = ((ratio >= lo) & (ratio <= hi)).mean(axis=0)
+    # Satterthwaite is approximate; the binomial standard error of 20,000 draws is 0.15 %
+    np.testing.assert_allclose(coverage, 0.95, atol=0.01)
+
+
+def test_verdict_words():
+    v = compare.judge(np.array([1.0, 2.0, 0.5]), np.ones(3), np.array([100.0, 100.0, 100.0]))
+    assert v.inside.tolist() == [True, False, False]
+    assert v.words == "worse than predicted in Y; better than predicted in Z"
+    assert compare.judge(np.ones(3), np.ones(3), np.full(3, 50.0)).words == "consistent"
