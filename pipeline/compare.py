@@ -40,11 +40,18 @@ def effective_dof(per_point_var: np.ndarray, repetitions: int = 1) -> np.ndarray
     return repetitions * v.sum(axis=0) ** 2 / (v**2).sum(axis=0)
 
 
-def ratio_interval(nu: np.ndarray, level: float = 0.95) -> tuple[np.ndarray, np.ndarray]:
-    """Central `level` interval of measured RMS / predicted RMS when the prediction is right: sqrt(chi2_nu/nu)."""
+def ratio_interval(nu: np.ndarray, level: float = 0.95, nu_sigma: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Central `level` interval of measured RMS / predicted RMS when the prediction is right.
+
+    With a known image sigma the squared ratio is chi2_nu / nu. When the prediction uses a sigma estimated from
+    nu_sigma independent residuals (the y-parallaxes, independent of the x-parallax and z-sum errors that make
+    the measured error), the squared ratio is F(nu, nu_sigma) instead.
+    """
     a = (1 - level) / 2
     nu = np.asarray(nu, dtype=float)
-    return np.sqrt(stats.chi2.ppf(a, nu) / nu), np.sqrt(stats.chi2.ppf(1 - a, nu) / nu)
+    if nu_sigma is None:
+        return np.sqrt(stats.chi2.ppf(a, nu) / nu), np.sqrt(stats.chi2.ppf(1 - a, nu) / nu)
+    return np.sqrt(stats.f.ppf(a, nu, nu_sigma)), np.sqrt(stats.f.ppf(1 - a, nu, nu_sigma))
 
 
 @dataclass(frozen=True)
@@ -74,6 +81,125 @@ class Verdict:
         return "; ".join(parts)
 
 
-def judge(measured_m: np.ndarray, predicted_m: np.ndarray, nu: np.ndarray, level: float = 0.95) -> Verdict:
-    lo, hi = ratio_interval(nu, level)
+def judge(
+    measured_m: np.ndarray, predicted_m: np.ndarray, nu: np.ndarray, level: float = 0.95, nu_sigma: float | None = None
+) -> Verdict:
+    lo, hi = ratio_interval(nu, level, nu_sigma)
     return Verdict(ratio=np.asarray(measured_m) / np.asarray(predicted_m), lo=lo, hi=hi)
+
+
+def repetitions_for(nu_one: np.ndarray, halfwidth: float, cap: int, level: float = 0.95) -> int:
+    """Repetitions needed for the `level` interval of measured / predicted to be within +-halfwidth on every axis.
+
+    nu_one: (3,) effective degrees of freedom of one repetition. Half-width ~ z / sqrt(2 nu).
+    """
+    z = stats.norm.ppf(0.5 + level / 2)
+    need = (z / halfwidth) ** 2 / 2
+    return int(min(cap, max(1, np.ceil(need / np.min(nu_one)))))
+
+
+@dataclass(frozen=True)
+class ModeResult:
+    """Measured against predicted accuracy for one case in one noise mode (sigmas in mm unless named).
+
+    measured_mm: (3,) RMS of LSQ-triangulated - true over points and repetitions; measured_eq456_mm: (3,) the
+    same through the paper's equations 4-6 (NaN outside the normal case); sigma_image_um: the image sigma the
+    predictions use; sigma_image_truth_um: the image error against truth; predicted_mm: method -> (3,);
+    verdict: against the rigorous covariance over the measured points; errors_mm: (N, 3) and ids: (N,) of the
+    first repetition, for figures.
+    """
+
+    mode: str
+    repetitions: int
+    n_points: int
+    measured_mm: np.ndarray
+    measured_eq456_mm: np.ndarray
+    sigma_image_um: float
+    sigma_image_truth_um: float
+    predicted_mm: dict[str, np.ndarray]
+    verdict: Verdict
+    errors_mm: np.ndarray
+    ids: np.ndarray
+
+
+Observation = tuple[np.ndarray, np.ndarray]  # ids (N,), film (N, 2, 2): (x, z) in mm on photo 1 and photo 2
+
+
+def evaluate(
+    config,
+    case_index: int,
+    obj,
+    observations: list[Observation],
+    mode: str,
+    sigma_predict_mm: float,
+    workers: int | None = None,
+    nu_sigma: float | None = None,
+) -> ModeResult:
+    """Triangulate every repetition, measure against truth and judge against every prediction at
+    `sigma_predict_mm` for the points measured in the first repetition. nu_sigma: degrees of freedom of that
+    sigma when it was estimated (None: known)."""
+    from .geometry import case_exposures, is_normal_case, project_film_mm
+    from .predict import case_seed, predict_case
+    from .triangulate import intersect_lsq, normal_case
+
+    case = config.cases[case_index]
+    e1, e2 = case_exposures(config, case)
+    normal = is_normal_case(e1, e2)
+    err, err456, film_err, residuals, per_rep_var = [], [], [], [], []
+    for ids, film in observations:
+        truth = obj.points_m[ids]
+        lsq = intersect_lsq([e1, e2], film)
+        err.append(lsq.points_m - truth)
+        residuals.append(lsq.residuals_mm)
+        if normal:
+            err456.append(normal_case(e1, e2, film[:, 0], film[:, 1]) - truth)
+        true_film = np.stack([project_film_mm(e1, truth)[0], project_film_mm(e2, truth)[0]], axis=1)
+        film_err.append((film - true_film).ravel())
+        per_rep_var.append(sigma_predict_mm**2 * np.einsum("nii->ni", lsq.cov_m2))  # unit-weight cov scaled
+    all_err = np.concatenate(err)
+    measured = np.sqrt(np.mean(all_err**2, axis=0)) * 1e3
+    measured456 = np.sqrt(np.mean(np.concatenate(err456) ** 2, axis=0)) * 1e3 if normal else np.full(3, np.nan)
+    ids0 = observations[0][0]
+    mask = np.zeros(len(obj.points_m), dtype=bool)
+    mask[ids0] = True
+    pred = predict_case(config, case, obj, case_seed(config, case_index), workers, sigma_mm=sigma_predict_mm,
+                        measured=mask)  # fmt: skip
+    nu = np.sum([effective_dof(v) for v in per_rep_var], axis=0)
+    verdict = judge(measured, pred.sigma_mm["covariance"], nu, nu_sigma=nu_sigma)
+    return ModeResult(
+        mode=mode,
+        repetitions=len(observations),
+        n_points=len(ids0),
+        measured_mm=measured,
+        measured_eq456_mm=measured456,
+        sigma_image_um=sigma_predict_mm * 1e3,
+        sigma_image_truth_um=float(np.sqrt(np.mean(np.concatenate(film_err) ** 2)) * 1e3),
+        predicted_mm=pred.sigma_mm,
+        verdict=verdict,
+        errors_mm=err[0] * 1e3,
+        ids=ids0,
+    )
+
+
+def residual_sigma_mm(config, case_index: int, observations: list[Observation]) -> tuple[float, int]:
+    """Image sigma estimated without truth from the intersection residuals of every repetition, and its
+    degrees of freedom (one redundant observation per point and repetition)."""
+    from .geometry import case_exposures
+    from .triangulate import intersect_lsq
+
+    e1, e2 = case_exposures(config, config.cases[case_index])
+    res = [intersect_lsq([e1, e2], film).residuals_mm for _, film in observations]
+    res = np.concatenate(res)
+    return sigma_from_residuals_mm(res, redundancy=1), len(res)
+
+
+def comparator_observations(
+    base: Observation, sigma_mm: float, repetitions: int, seed: np.random.SeedSequence
+) -> list[Observation]:
+    """The paper's simulation through real images: N(0, sigma) added to the detected film coordinates."""
+    ids, film = base
+    out = []
+    for child in seed.spawn(repetitions):
+        rng = np.random.default_rng(child)
+        out.append((ids, film + sigma_mm * rng.standard_normal(film.shape)))
+    return out

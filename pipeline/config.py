@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 import yaml
@@ -189,12 +189,28 @@ class SimulationConfig(_Model):
     seed: int = Field(default=0, ge=0)
 
 
+class CompareConfig(_Model):
+    """How measured accuracy is obtained from the detections (docs/dataflow.md, compare stage)."""
+
+    comparator_sigma_um: float = Field(default=5.0, gt=0, description="N(0, sigma) added in comparator mode")
+    comparator_repetitions: int = Field(default=20, ge=1, description="seeded repetitions in comparator mode")
+    image_repetitions: int | Literal["auto"] = Field(
+        default="auto",
+        description="sensor-noise realisations in image mode; auto: enough points for a 95 % "
+        "interval of measured / predicted within +-target_halfwidth",
+    )
+    target_halfwidth: float = Field(default=0.075, gt=0, lt=1)
+    max_image_repetitions: int = Field(default=50, ge=1)
+    seed: int = Field(default=0, ge=0)
+
+
 class Config(_Model):
     """A whole run."""
 
     name: str = "run"
     image_sigma_um: float = Field(default=5.0, gt=0)
     simulation: SimulationConfig = SimulationConfig()
+    compare: CompareConfig = CompareConfig()
     test_object: TestObjectConfig = TestObjectConfig()
     cameras: dict[str, CameraConfig] = Field(default_factory=dict)
     cases: tuple[CaseConfig, ...]

@@ -7,7 +7,7 @@ folder (comparison.csv, report.md, config.resolved.yaml, versions.json).
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -59,11 +59,25 @@ def _coverage_on_plane(obj: TestObject, visible: np.ndarray, plane: int, station
 
 
 def predict_case(
-    config: Config, case: CaseConfig, obj: TestObject, seed: np.random.SeedSequence, workers: int | None = None
+    config: Config,
+    case: CaseConfig,
+    obj: TestObject,
+    seed: np.random.SeedSequence,
+    workers: int | None = None,
+    sigma_mm: float | None = None,
+    measured: np.ndarray | None = None,
 ) -> CaseResult:
+    """Every model for one case.
+
+    sigma_mm: image sigma (default: the config's); measured: (N,) bool over the targets, to predict for the
+    points actually measured (e.g. detected on both photos) instead of every target inside both formats.
+    """
     e1, e2 = case_exposures(config, case)
     view = stereo_view(obj, e1, e2)
-    sigma_mm = config.image_sigma_mm
+    if measured is not None:
+        visible = view.visible & measured
+        view = replace(view, visible=visible, n_per_plane=np.bincount(obj.plane[visible], minlength=obj.n_planes))
+    sigma_mm = config.image_sigma_mm if sigma_mm is None else sigma_mm
     c_mm = e1.c_mm
     notes: list[str] = []
     out = {m: _nan3() for m in METHODS}

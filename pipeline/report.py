@@ -270,3 +270,182 @@ def _summary(results: list[CaseResult]) -> list[str]:
                 )
     out.append("")
     return out
+
+
+# --- the closed loop: measured against predicted -------------------------------------------------------------
+
+
+def mode_columns(prefix: str, m) -> dict[str, object]:
+    """comparison.csv columns of one noise mode (ModeResult); prefix '' for image mode, 'comparator_' else."""
+    row: dict[str, object] = {
+        f"{prefix}n_measured": m.n_points,
+        f"{prefix}repetitions": m.repetitions,
+        f"{prefix}sigma_image_um": m.sigma_image_um,
+        f"{prefix}sigma_image_truth_um": m.sigma_image_truth_um,
+    }
+    for k, a in enumerate(AXES):
+        row[f"{prefix}measured_{a}_mm"] = float(m.measured_mm[k])
+    for k, a in enumerate(AXES):
+        row[f"{prefix}measured_eq456_{a}_mm"] = float(m.measured_eq456_mm[k])
+    for k, a in enumerate(AXES):
+        row[f"{prefix}predicted_covariance_{a}_mm"] = float(m.predicted_mm["covariance"][k])
+    for method, vals in m.predicted_mm.items():
+        for k, a in enumerate(AXES):
+            row[f"{prefix}ratio_{method}_{a}"] = float(m.measured_mm[k] / vals[k])
+    for k, a in enumerate(AXES):
+        row[f"{prefix}ratio_lo_{a}"] = float(m.verdict.lo[k])
+        row[f"{prefix}ratio_hi_{a}"] = float(m.verdict.hi[k])
+    row[f"{prefix}verdict"] = m.verdict.words
+    return row
+
+
+MODE_TEXT = {
+    "image": "image mode: the detections as they are; predictions at the image σ estimated without truth from the "
+    "intersection residuals (y-parallaxes); interval from F(ν, ν_σ)",
+    "comparator": "comparator mode: N(0, σ) added to the detected film coordinates (the paper's simulation through "
+    "real images); predictions at √(σ² + σ̂²), σ̂ the detector's own error; interval from χ²_ν",
+}
+
+
+def _mode_table(outcomes, mode: str) -> list[str]:
+    rows = [o for o in outcomes if o.ok and mode in o.modes]
+    if not rows:
+        return []
+    out = [f"### {MODE_TEXT[mode]}", ""]
+    out.append(
+        "| case | points × reps | σ used (µm) | σ vs truth (µm) | measured X / Y / Z (mm) | covariance X / Y / Z (mm) "
+        "| measured / covariance | 95 % interval | verdict |"
+    )
+    out.append("|---|---|---|---|---|---|---|---|---|")
+    for o in rows:
+        m = o.modes[mode]
+        v = m.verdict
+        out.append(
+            f"| {o.name} | {m.n_points} × {m.repetitions} | {m.sigma_image_um:.3f} | {m.sigma_image_truth_um:.3f} | "
+            f"{' / '.join(_f(x, 3) for x in m.measured_mm)} | "
+            f"{' / '.join(_f(x, 3) for x in m.predicted_mm['covariance'])} | "
+            f"{' / '.join(_f(x, 3) for x in v.ratio)} | "
+            f"{' / '.join(f'{a:.2f}–{b:.2f}' for a, b in zip(v.lo, v.hi))} | {v.words} |"
+        )
+    out.append("")
+    out.append("measured / predicted for every model (X / Y / Z):")
+    out.append("")
+    methods = list(rows[0].modes[mode].predicted_mm)
+    out.append("| case | " + " | ".join(methods) + " |")
+    out.append("|---" * (len(methods) + 1) + "|")
+    for o in rows:
+        m = o.modes[mode]
+        cells = [" / ".join(_f(m.measured_mm[k] / m.predicted_mm[meth][k], 3) for k in range(3)) for meth in methods]
+        out.append(f"| {o.name} | " + " | ".join(cells) + " |")
+    out.append("")
+    return out
+
+
+def run_markdown(config: Config, outcomes, figure_names: list[tuple[str, str]]) -> str:
+    """The closed-loop report: Table 1 extended with measured columns, per-mode verdicts, failures, figures.
+
+    outcomes: run.CaseOutcome list; figure_names: (file name under figures/, caption).
+    """
+    ok = [o for o in outcomes if o.ok]
+    failed = [o for o in outcomes if not o.ok]
+    out = [f"# Measured against predicted accuracy: {config.name}", ""]
+    out.append(
+        f"{len(ok)} of {len(outcomes)} cases finished. Measured = RMS of triangulated (least-squares intersection) "
+        "minus true coordinates over the targets detected on both photos, pooled over repetitions. The 95 % "
+        "interval is where measured / predicted falls when the prediction is right."
+    )
+    out.append("")
+    if ok:
+        out.append("## Table 1 extended (σ in mm; predictions at the configured image σ)")
+        out.append("")
+        out.append("| case | camera | paper Sim X / Y / Z | simulation | covariance | measured (image) | "
+                   "measured (comparator) |")  # fmt: skip
+        out.append("|---|---|---|---|---|---|---|")
+        for o in ok:
+            p = o.prediction
+            pub = p.published
+            sim_pub = " / ".join(_f(v, 1) for v in pub.sim_mm) if pub is not None and pub.sim_mm else "–"
+            meas = {md: " / ".join(_f(x, 3) for x in o.modes[md].measured_mm) if md in o.modes else "–"
+                    for md in ("image", "comparator")}  # fmt: skip
+            out.append(
+                f"| {o.name} | {p.camera} | {sim_pub} | {' / '.join(_f(x) for x in p.sigma_mm['simulation'])} | "
+                f"{' / '.join(_f(x) for x in p.sigma_mm['covariance'])} | {meas['image']} | {meas['comparator']} |"
+            )
+        out.append("")
+        out.append("## Verdicts")
+        out.append("")
+        for mode in ("comparator", "image"):
+            out.extend(_mode_table(outcomes, mode))
+    if failed:
+        out.append("## Failed cases")
+        out.append("")
+        for o in failed:
+            out.append(f"- case {o.name}: {o.error}")
+        out.append("")
+    if figure_names:
+        out.append("## Figures")
+        out.append("")
+        for name, caption in figure_names:
+            out.append(f"![{caption}](figures/{name})")
+            out.append("")
+    return "\n".join(out).rstrip() + "\n"
+
+
+def markdown_to_html(markdown: str, images: dict[str, bytes], title: str) -> str:
+    """A self-contained HTML page from the report's Markdown subset (headings, tables, lists, paragraphs,
+    figures), with the figures inlined as data URIs so that the file can be mailed or archived alone."""
+    import base64
+    import html
+
+    def inline(text: str) -> str:
+        text = html.escape(text)
+        # **bold**
+        parts = text.split("**")
+        return "".join(f"<b>{p}</b>" if i % 2 else p for i, p in enumerate(parts))
+
+    body: list[str] = []
+    lines = markdown.splitlines()
+    i = 0
+    while i < len(lines):
+        line = lines[i]
+        if line.startswith("#"):
+            level = len(line) - len(line.lstrip("#"))
+            body.append(f"<h{level}>{inline(line[level:].strip())}</h{level}>")
+        elif line.startswith("|"):
+            rows = []
+            while i < len(lines) and lines[i].startswith("|"):
+                rows.append([c.strip() for c in lines[i].strip("|").split("|")])
+                i += 1
+            i -= 1
+            head, data = rows[0], [r for r in rows[2:]]
+            body.append("<table><thead><tr>" + "".join(f"<th>{inline(c)}</th>" for c in head) + "</tr></thead><tbody>")
+            body.extend("<tr>" + "".join(f"<td>{inline(c)}</td>" for c in r) + "</tr>" for r in data)
+            body.append("</tbody></table>")
+        elif line.startswith("- "):
+            items = []
+            while i < len(lines) and lines[i].startswith("- "):
+                items.append(lines[i][2:])
+                i += 1
+            i -= 1
+            body.append("<ul>" + "".join(f"<li>{inline(t)}</li>" for t in items) + "</ul>")
+        elif line.startswith("!["):
+            caption = line[2 : line.index("]")]
+            name = line[line.index("(") + 1 : -1].removeprefix("figures/")
+            data = base64.b64encode(images[name]).decode("ascii")
+            body.append(
+                f'<figure><img alt="{html.escape(caption)}" src="data:image/png;base64,{data}">'
+                f"<figcaption>{inline(caption)}</figcaption></figure>"
+            )
+        elif line.strip():
+            body.append(f"<p>{inline(line)}</p>")
+        i += 1
+    style = (
+        "body{font-family:system-ui,sans-serif;margin:2em;max-width:1400px;color:#222}"
+        "table{border-collapse:collapse;margin:1em 0;font-size:13px}"
+        "th,td{border:1px solid #ccc;padding:3px 7px;text-align:right}th{background:#f0f0f0}"
+        "td:first-child,th:first-child{text-align:left}img{max-width:100%}figcaption{font-size:13px;color:#555}"
+    )
+    return (
+        f'<!DOCTYPE html>\n<html lang="en"><head><meta charset="utf-8"><title>{html.escape(title)}</title>'
+        f"<style>{style}</style></head><body>\n" + "\n".join(body) + "\n</body></html>\n"
+    )

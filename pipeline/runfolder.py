@@ -71,6 +71,20 @@ def write_text(path: Path, text: str) -> None:
         raise
 
 
+def write_bytes(path: Path, data: bytes) -> None:
+    """Binary twin of write_text (atomic)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(tmp)
+        raise
+
+
 def _cell(v: object) -> str:
     if isinstance(v, float):
         return "" if math.isnan(v) else f"{v:.6f}"
@@ -129,3 +143,23 @@ def progress_bar(label: str, total: int, enabled: bool = True) -> Iterator[Calla
             prog.update(task, advance=1, description=f"{label} [dim]{name}[/dim]")
 
         yield advance
+
+
+@contextlib.contextmanager
+def stage_bars(stages: tuple[str, ...], total: int, enabled: bool = True) -> Iterator[Callable[[dict[str, int]], None]]:
+    """One rich progress bar per stage; yields update({stage: cases finished})."""
+    if not enabled:
+        yield lambda _counts: None
+        return
+    from rich.console import Console
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    columns = (TextColumn("{task.description:>8}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn())
+    with Progress(*columns, console=Console(stderr=True)) as prog:
+        tasks = {s: prog.add_task(s, total=total) for s in stages}
+
+        def update(counts: dict[str, int]) -> None:
+            for s, n in counts.items():
+                prog.update(tasks[s], completed=n)
+
+        yield update

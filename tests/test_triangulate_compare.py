@@ -76,3 +76,39 @@ def test_verdict_words():
     assert v.inside.tolist() == [True, False, False]
     assert v.words == "worse than predicted in Y; better than predicted in Z"
     assert compare.judge(np.ones(3), np.ones(3), np.full(3, 50.0)).words == "consistent"
+
+
+def test_evaluate_on_synthetic_detections(paper_config):
+    """Exact film coordinates plus N(0, 0.2 um) as a detector would give: the image sigma is recovered without
+    truth, the measured accuracy matches the covariance prediction at that sigma, and the comparator mode
+    recovers the paper's simulation."""
+    from pipeline.geometry import build_test_object, case_exposures, stereo_view
+
+    obj = build_test_object(paper_config.test_object)
+    i = 11  # case 12
+    view = stereo_view(obj, *case_exposures(paper_config, paper_config.cases[i]))
+    ids = np.flatnonzero(view.visible)
+    film = np.stack([view.film1_mm[ids], view.film2_mm[ids]], axis=1)
+    rng = np.random.default_rng(0)
+    obs = [(ids, film + 0.0002 * rng.standard_normal(film.shape)) for _ in range(4)]
+    sigma, nu_sigma = compare.residual_sigma_mm(paper_config, i, obs)
+    assert nu_sigma == 4 * len(ids)
+    # 1912 residual dof: relative standard error 1.6 %; 4 of those
+    assert sigma == pytest.approx(0.0002, rel=0.065)
+    img = compare.evaluate(paper_config, i, obj, obs, "image", sigma, nu_sigma=nu_sigma)
+    assert img.verdict.words == "consistent"
+    assert img.sigma_image_truth_um == pytest.approx(0.2, rel=0.03)
+    np.testing.assert_allclose(img.measured_mm, img.measured_eq456_mm, rtol=1e-3)  # normal case: same estimator
+    comp = compare.comparator_observations(obs[0], 0.005, 10, np.random.SeedSequence(3))
+    res = compare.evaluate(paper_config, i, obj, comp, "comparator", float(np.hypot(0.005, sigma)))
+    assert res.verdict.words == "consistent"
+    np.testing.assert_allclose(res.measured_mm, res.predicted_mm["simulation"], rtol=0.05)
+
+
+def test_markdown_to_html_is_self_contained():
+    from pipeline.report import markdown_to_html
+
+    md = "# T\n\nsome **bold** text\n\n| a | b |\n|---|---|\n| 1 | 2 |\n\n- x\n- y\n\n![cap](figures/f.png)\n"
+    page = markdown_to_html(md, {"f.png": b"\x89PNG fake"}, "t")
+    assert "<h1>T</h1>" in page and "<b>bold</b>" in page and "<td>1</td>" in page and "<li>y</li>" in page
+    assert 'src="data:image/png;base64,iVBORyBmYWtl"' in page and "figures/" not in page

@@ -1,0 +1,85 @@
+"""Report figures as PNG bytes (matplotlib, Agg). Pure: arrays in, bytes out; the run folder writes them."""
+
+from __future__ import annotations
+
+import io
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+AXES = ("X", "Y", "Z")
+COLOURS = ("tab:blue", "tab:orange", "tab:green")
+
+
+def _png(fig) -> bytes:
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=110, bbox_inches="tight")
+    plt.close(fig)
+    return buf.getvalue()
+
+
+def ratio_plot(cases: list[str], ratio: np.ndarray, lo: np.ndarray, hi: np.ndarray, title: str) -> bytes:
+    """Measured / predicted per case and axis with the 95 % interval under the prediction.
+
+    ratio, lo, hi: (C, 3). The interval is drawn around 1 (where the ratio should fall), the ratio as a point.
+    """
+    fig, ax = plt.subplots(figsize=(max(6.0, 0.45 * len(cases) + 2), 3.6))
+    x = np.arange(len(cases))
+    for k, (axis, col) in enumerate(zip(AXES, COLOURS)):
+        off = (k - 1) * 0.22
+        ax.vlines(x + off, lo[:, k], hi[:, k], color=col, alpha=0.35, lw=5)
+        ax.plot(x + off, ratio[:, k], "o", color=col, ms=4, label=f"σ{axis}")
+    ax.axhline(1.0, color="k", lw=0.8)
+    ax.set_xticks(x, cases)
+    ax.set_xlabel("case")
+    ax.set_ylabel("measured / predicted")
+    ax.set_title(title)
+    ax.legend(ncol=3, fontsize=8)
+    ax.grid(alpha=0.3)
+    return _png(fig)
+
+
+def error_vectors(points_m: np.ndarray, errors_mm: np.ndarray, plane: np.ndarray, planes_y_m, title: str) -> bytes:
+    """Triangulation error vectors (X, Z components) drawn at each target, one panel per plane; colour = Y error.
+
+    points_m: (N, 3) true points; errors_mm: (N, 3); plane: (N,) plane index.
+    """
+    n = len(planes_y_m)
+    fig, axs = plt.subplots(1, n, figsize=(4.2 * n, 3.6), sharey=True, squeeze=False)
+    scale = np.percentile(np.hypot(errors_mm[:, 0], errors_mm[:, 2]), 90) or 1.0
+    vmax = np.abs(errors_mm[:, 1]).max() or 1.0
+    for k, ax in enumerate(axs[0]):
+        on = plane == k
+        if on.any():
+            q = ax.quiver(points_m[on, 0], points_m[on, 2], errors_mm[on, 0], errors_mm[on, 2], errors_mm[on, 1],
+                          cmap="coolwarm", clim=(-vmax, vmax), angles="xy", scale_units="xy",
+                          scale=scale / 0.8)  # fmt: skip
+        ax.set_title(f"plane {k + 1} (Y = {planes_y_m[k]:g} m), {int(on.sum())} points", fontsize=9)
+        ax.set_xlabel("X (m)")
+        ax.set_aspect("equal", adjustable="datalim")
+        ax.grid(alpha=0.3)
+    axs[0][0].set_ylabel("Z (m)")
+    if plane.size:
+        fig.colorbar(q, ax=axs[0].tolist(), label="Y error (mm)")
+    fig.suptitle(f"{title}: arrows = (X, Z) error, {scale:.2g} mm ≈ 0.8 m")
+    return _png(fig)
+
+
+def residual_histogram(residuals_um: np.ndarray, sigma_um: float, title: str) -> bytes:
+    """Histogram of image residuals (detected - true film coordinates, µm) with the N(0, sigma) density."""
+    fig, ax = plt.subplots(figsize=(5.5, 3.4))
+    r = residuals_um[np.isfinite(residuals_um)]
+    lim = max(4 * sigma_um, np.percentile(np.abs(r), 99.5)) if r.size else 1.0
+    ax.hist(r, bins=60, range=(-lim, lim), density=True, color="tab:gray", alpha=0.7, label=f"{r.size} coordinates")
+    t = np.linspace(-lim, lim, 400)
+    ax.plot(
+        t, np.exp(-0.5 * (t / sigma_um) ** 2) / (sigma_um * np.sqrt(2 * np.pi)), "k", label=f"N(0, {sigma_um:.3g} µm)"
+    )
+    ax.set_xlabel("detected − true film coordinate (µm)")
+    ax.set_ylabel("density")
+    ax.set_title(title)
+    ax.legend(fontsize=8)
+    return _png(fig)
