@@ -1,0 +1,603 @@
+"""Detect stage: find, identify and locate every target plate in an image at sub-pixel precision.
+
+Pure core (no files): `load_image` is the only reader; `detect_image` works from the pixels alone (no truth, no
+exterior orientation), knowing only the plate design (`targets.PlateLayout`) and how many target ids exist.
+Thin wrapper `main` reads a run folder's renders and writes detections.csv per exposure plus a precision report.
+
+Per image (docs/detect.md gives the measured reasons for each choice):
+1. tone-map the linear image to 8 bit (ArUco needs 8-bit single channel) and run cv2.aruco (DICT of the
+   layout) → ids and the 4 outer marker corners;
+2. homography `image_from_plate` from those corners to their plate coordinates (metres, a along +X, b along +Z
+   from the disc centre) → the predicted disc ellipse;
+3. least-squares fit on the *linear* float image of an edge-blurred ellipse (centre, shape, background,
+   contrast, edge width) over an annulus of pixels around the predicted edge: the ML estimator under Gaussian
+   noise, which reaches the Cramér–Rao bound (a windowed centroid does not: its interior and background pixels
+   add variance); covariance sigma^2 (J^T J)^-1 from the fit;
+4. eccentricity: the image of the circle's centre is the pole of the plate's vanishing line with respect to
+   the fitted ellipse (projective geometry, exact); the vanishing line comes from the marker homography and
+   the correction is zero when the plate is parallel to the image plane;
+5. rejection tests, each with its reason recorded: id outside the test object, duplicate id, window outside
+   the image, failed fit, contrast unlike the marker's, radius or centre unlike the prediction, residual
+   above the noise (overall or in any angular sector: an occluder or a partial disc).
+
+Pixels: OpenCV convention (centres at integers, u right, v down), as the render stage's truth.csv.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+from scipy.special import ndtr
+
+from .errors import PipelineError
+from .targets import PlateLayout
+
+IMAGE_SUFFIXES = (".exr", ".png", ".tif", ".tiff", ".jpg", ".jpeg")
+DETECTION_COLUMNS = (
+    "target_id", "u_px", "v_px", "sigma_u_px", "sigma_v_px", "cov_uv_px2", "x_mm", "z_mm",
+    "radius_px", "axis_ratio", "edge_width_px", "contrast", "background", "residual_rms", "residual_snr",
+    "max_sector_rms", "ecc_u_px", "ecc_v_px", "n_pixels",
+)  # fmt: skip
+
+
+class DetectError(PipelineError):
+    """An image or run folder the detect stage cannot work on."""
+
+
+# ------------------------------------------------------------------------------------------------ images
+
+
+def load_image(path: str | Path) -> np.ndarray:
+    """(H, W) float32 linear image from EXR (float, any channels) or PNG / TIFF / JPEG (8 / 16 bit or float).
+
+    Integer images are scaled to [0, 1] by their type's maximum; colour images are averaged with Rec. 709
+    weights. Values are taken as linear: the detector's centre is insensitive to a monotone tone curve in the
+    normal case (the edge profile stays symmetric), so an sRGB preview still measures, with a larger residual.
+    Raises DetectError (expected / found / fix) for a missing, empty, corrupt or unsupported file.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise DetectError(f"{path}: expected an image file, found nothing there; fix: check the path or render first")
+    suffix = path.suffix.lower()
+    if suffix not in IMAGE_SUFFIXES:
+        raise DetectError(
+            f"{path}: expected an image with suffix {', '.join(IMAGE_SUFFIXES)}, found {suffix or 'no suffix'!r}; "
+            "fix: convert the image to EXR, PNG, TIFF or JPEG"
+        )
+    if path.stat().st_size == 0:
+        raise DetectError(f"{path}: expected image data, found an empty file (0 bytes); fix: re-render or re-copy it")
+    if suffix == ".exr":
+        image = _read_exr(path)
+    else:
+        import cv2
+
+        raw = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+        if raw is None or raw.size == 0:
+            raise DetectError(
+                f"{path}: expected a readable {suffix[1:].upper()} image, found data OpenCV cannot decode "
+                "(corrupt or truncated?); fix: re-render or re-copy it"
+            )
+        image = _to_gray(raw, bgr=True)
+    if image.ndim != 2 or min(image.shape) < 8:
+        raise DetectError(f"{path}: expected an image of at least 8 x 8 pixels, found shape {image.shape}")
+    if not np.isfinite(image).all():
+        bad = int((~np.isfinite(image)).sum())
+        raise DetectError(f"{path}: expected finite pixel values, found {bad} NaN/Inf pixels; fix: re-render it")
+    return image
+
+
+def _read_exr(path: Path) -> np.ndarray:
+    import OpenEXR
+
+    try:
+        with OpenEXR.File(str(path)) as f:
+            channels = {name: np.asarray(ch.pixels) for name, ch in f.channels().items()}
+    except Exception as exc:  # OpenEXR raises bare RuntimeError/OSError for corrupt data
+        raise DetectError(
+            f"{path}: expected a readable OpenEXR image, found {type(exc).__name__}: {exc}; "
+            "fix: re-render it (the file is corrupt or truncated)"
+        ) from None
+    for key in ("Y", "L", "RGB", "RGBA"):
+        if key in channels:
+            return _to_gray(channels[key], bgr=False)
+    if all(k in channels for k in "RGB"):
+        return _to_gray(np.stack([channels[k] for k in "RGB"], axis=-1), bgr=False)
+    if len(channels) == 1:
+        return _to_gray(next(iter(channels.values())), bgr=False)
+    raise DetectError(
+        f"{path}: expected a luminance 'Y' or 'R','G','B' channels, found {sorted(channels)}; "
+        "fix: write the image with a Y or RGB layer"
+    )
+
+
+def _to_gray(raw: np.ndarray, bgr: bool) -> np.ndarray:
+    scale = 1.0
+    if np.issubdtype(raw.dtype, np.integer):
+        scale = 1.0 / float(np.iinfo(raw.dtype).max)
+    img = raw.astype(np.float32) * np.float32(scale)
+    if img.ndim == 3:
+        img = img[..., :3]  # drop alpha
+        w = np.array([0.0722, 0.7152, 0.2126] if bgr else [0.2126, 0.7152, 0.0722], dtype=np.float32)
+        img = img @ w[: img.shape[-1]] / w[: img.shape[-1]].sum()
+    return np.ascontiguousarray(img, dtype=np.float32)
+
+
+def tone_map_u8(image: np.ndarray) -> tuple[np.ndarray, float, float]:
+    """(H, W) uint8 copy for ArUco: black level at the 1st percentile, white at the 90th percentile of the
+    bright pixels (robust to hot pixels and to images that are mostly background, as ROI renders).
+    Returns (u8, black, white) in the image's units."""
+    sub = image[::4, ::4] if image.size > 4_000_000 else image
+    black = float(np.percentile(sub, 1.0))
+    top = float(np.percentile(sub, 99.99))
+    bright = sub[sub > black + 0.25 * (top - black)]
+    white = float(np.percentile(bright, 90.0)) if bright.size else top
+    if not white > black:
+        white = black + 1.0
+    scaled = (image - black) * (255.0 / (white - black))
+    return np.clip(scaled + 0.5, 0, 255).astype(np.uint8), black, white
+
+
+# ------------------------------------------------------------------------------------------------ settings
+
+
+@dataclass(frozen=True)
+class DetectSettings:
+    """Detector tuning; defaults are the measured choices of docs/detect.md.
+
+    min_marker_side_px: the smallest marker (black square, border included) to look for; sets ArUco's
+    minMarkerPerimeterRate, whose default (0.03 of the image size) would reject the 47-px markers of an
+    11700-px image. annulus_px: half width of the pixel band fitted around the predicted disc edge (grown to
+    3.5 edge widths for blurred images). The rejection thresholds are relative to the image's own noise and to
+    the marker's contrast, so they hold for any exposure level.
+    """
+
+    min_marker_side_px: float = 16.0
+    annulus_px: float = 4.0
+    corner_refine: str = "subpix"  # ArUco corner refinement: "subpix" or "none"
+    max_radius_error: float = 0.10  # |fitted / predicted radius - 1|
+    max_centre_shift: float = 0.15  # |fitted - predicted centre| in units of the predicted radius (plus 1.5 px)
+    contrast_range: tuple[float, float] = (0.7, 1.4)  # disc contrast / marker contrast
+    max_residual_ratio: float = 2.5  # fit residual RMS / the image's median fit residual ...
+    residual_floor: float = 0.03  # ... or this fraction of the contrast, whichever is larger (model error)
+    max_sector_ratio: float = 3.0  # the same for the worst of 16 angular sectors (occlusion, partial disc)
+    sectors: int = 16
+
+
+# ------------------------------------------------------------------------------------------------ geometry
+
+
+def marker_corners_plate_m(layout: PlateLayout) -> np.ndarray:
+    """(4, 2) plate (a, b) in m of the marker's outer corners in ArUco's order: top-left, top-right,
+    bottom-right, bottom-left of the marker as printed (row 0 of `marker_texture` at the top, +b)."""
+    (ca, cb), s = layout.marker_centre_m, layout.marker_side_m / 2
+    return np.array([[ca - s, cb + s], [ca + s, cb + s], [ca + s, cb - s], [ca - s, cb - s]])
+
+
+def homography_image_from_plate(corners_px: np.ndarray, layout: PlateLayout) -> np.ndarray:
+    """(3, 3) image_from_plate (plate metres → pixels) from the 4 marker corners (4, 2) in pixels (DLT)."""
+    src = marker_corners_plate_m(layout)
+    a = []
+    for (x, y), (u, v) in zip(src, np.asarray(corners_px, dtype=float)):
+        a.append([x, y, 1, 0, 0, 0, -u * x, -u * y, -u])
+        a.append([0, 0, 0, x, y, 1, -v * x, -v * y, -v])
+    _, _, vt = np.linalg.svd(np.asarray(a))
+    h = vt[-1].reshape(3, 3)
+    return h / h[2, 2]
+
+
+def apply_h(h: np.ndarray, pts: np.ndarray) -> np.ndarray:
+    """(N, 2) points mapped by a (3, 3) homography."""
+    p = np.column_stack([pts, np.ones(len(pts))]) @ h.T
+    return p[:, :2] / p[:, 2:]
+
+
+def circle_image_conic(image_from_plate: np.ndarray, radius_m: float) -> np.ndarray:
+    """(3, 3) image conic (x^T C x = 0, homogeneous pixels) of the plate circle of radius_m about (0, 0)."""
+    c_plate = np.diag([1.0, 1.0, -radius_m**2])
+    hinv = np.linalg.inv(image_from_plate)
+    return hinv.T @ c_plate @ hinv
+
+
+def ellipse_from_conic(conic: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Centre (2,) and symmetric positive-definite M (2, 2) with ellipse = {centre + M n : |n| = 1}."""
+    a = conic[:2, :2]
+    centre = -np.linalg.solve(a, conic[:2, 2])
+    k = -(conic[2, 2] + conic[:2, 2] @ centre)  # (x - c)^T A (x - c) = k
+    q = a / k  # (x - c)^T Q (x - c) = 1, Q = M^-2
+    w, v = np.linalg.eigh(q)
+    if w.min() <= 0:
+        raise ValueError("not an ellipse")
+    m = v @ np.diag(1.0 / np.sqrt(w)) @ v.T
+    return centre, m
+
+
+def conic_from_ellipse(centre: np.ndarray, m: np.ndarray) -> np.ndarray:
+    """(3, 3) conic of {centre + M n : |n| = 1}."""
+    n = np.linalg.inv(m)
+    q = n.T @ n
+    t = np.eye(3)
+    t[:2, 2] = -centre
+    c = np.zeros((3, 3))
+    c[:2, :2] = q
+    c[2, 2] = -1.0
+    return t.T @ c @ t
+
+
+@dataclass(frozen=True)
+class Intrinsics:
+    """Pinhole interior orientation in pixels: principal distance c_px and principal point (cx_px, cy_px)
+    (OpenCV pixels). Camera calibration, not exterior orientation: a metric camera knows it."""
+
+    c_px: float
+    cx_px: float
+    cy_px: float
+
+    @property
+    def k(self) -> np.ndarray:
+        return np.array([[self.c_px, 0.0, self.cx_px], [0.0, self.c_px, self.cy_px], [0.0, 0.0, 1.0]])
+
+
+def pose_homography(corners_px: np.ndarray, layout: PlateLayout, intrinsics: Intrinsics) -> np.ndarray | None:
+    """(3, 3) image_from_plate = K [r1 r2 t] of the rigid plate pose that best fits the 4 marker corners
+    (planar PnP, IPPE; of its two solutions the one with the smaller reprojection error). None on failure.
+
+    Why a pose and not the free homography: the free 8-dof homography of a small marker carries a spurious
+    projective part (its vanishing line is set by 0.05 px corner noise), which moved the eccentricity
+    correction of a fronto-parallel plate by 0.02 px; a rigid pose with the calibrated K cannot (docs/detect.md).
+    """
+    import cv2
+
+    obj = np.column_stack([marker_corners_plate_m(layout), np.zeros(4)])
+    try:
+        n, rvecs, tvecs, errs = cv2.solvePnPGeneric(
+            obj, np.asarray(corners_px, dtype=np.float64).reshape(4, 1, 2), intrinsics.k, None,
+            flags=cv2.SOLVEPNP_IPPE,
+        )  # fmt: skip
+    except cv2.error:
+        return None
+    if not n:
+        return None
+    best = int(np.argmin(np.asarray(errs).ravel()))
+    r, _ = cv2.Rodrigues(rvecs[best])
+    h = intrinsics.k @ np.column_stack([r[:, 0], r[:, 1], np.asarray(tvecs[best]).ravel()])
+    return h / h[2, 2]
+
+
+def eccentricity_px(image_from_plate: np.ndarray, radius_m: float) -> np.ndarray:
+    """(2,) centre of the image ellipse of the plate circle minus the image of the circle's centre: what a
+    fitted ellipse centre must be corrected by. Zero when the plate is parallel to the image plane."""
+    centre, _ = ellipse_from_conic(circle_image_conic(image_from_plate, radius_m))
+    return centre - apply_h(image_from_plate, np.zeros((1, 2)))[0]
+
+
+def projected_circle_centre(conic: np.ndarray, image_from_plate: np.ndarray) -> np.ndarray:
+    """(2,) image of the centre of a plate circle whose image is `conic`: the pole of the plate's vanishing
+    line l = H^-T (0, 0, 1) with respect to the conic (a circle's centre is the pole of the line at infinity,
+    and poles and polars are preserved by projection)."""
+    line = np.linalg.inv(image_from_plate).T @ np.array([0.0, 0.0, 1.0])
+    p = np.linalg.solve(conic, line)
+    return p[:2] / p[2]
+
+
+# ------------------------------------------------------------------------------------------------ disc fit
+
+
+def edge_distance_px(params: np.ndarray, u: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Signed distance (N,) in px of pixels to the ellipse (negative inside), to second order, and the
+    normalised polar angle (N,). params = (cu, cv, m11, m12, m22, ...): ellipse {c + M n : |n| = 1}.
+
+    With y = M^-1 (x - c) and s = |y|, d = (s - 1) / |grad_x s|: exact for a circle (d = r - rho)."""
+    cu, cv, m11, m12, m22 = params[:5]
+    det = m11 * m22 - m12 * m12
+    n11, n12, n22 = m22 / det, -m12 / det, m11 / det
+    du, dv = u - cu, v - cv
+    y1, y2 = n11 * du + n12 * dv, n12 * du + n22 * dv
+    s = np.sqrt(y1 * y1 + y2 * y2) + 1e-12
+    g1, g2 = (n11 * y1 + n12 * y2) / s, (n12 * y1 + n22 * y2) / s
+    return (s - 1.0) / np.sqrt(g1 * g1 + g2 * g2), np.arctan2(y2, y1)
+
+
+def disc_model(params: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Pixel values (N,) of a disc of contrast `a` on background `b` whose edge is blurred by a Gaussian of
+    width `w` px (the pixel box and optical blur together, w^2 ≈ sigma_b^2 + 1/12). params (8,) =
+    (cu, cv, m11, m12, m22, b, a, w)."""
+    d, _ = edge_distance_px(params, u, v)
+    return params[5] + params[6] * ndtr(-d / params[7])
+
+
+@dataclass(frozen=True)
+class DiscFit:
+    """One fitted disc. centre_px: (2,) fitted ellipse centre; cov_px2: (2, 2) its covariance; m_px: (2, 2)
+    shape; residual_rms: RMS of the fit residual (image units); sector_rms: (S,) the same per angular sector."""
+
+    params: np.ndarray
+    centre_px: np.ndarray
+    cov_px2: np.ndarray
+    residual_rms: float
+    sector_rms: np.ndarray
+    n_pixels: int
+    converged: bool
+
+    @property
+    def m_px(self) -> np.ndarray:
+        p = self.params
+        return np.array([[p[2], p[3]], [p[3], p[4]]])
+
+
+def _annulus(image: np.ndarray, centre: np.ndarray, m: np.ndarray, inner_px: float, outer_px: float):
+    """Pixels (u, v, value) with signed predicted edge distance in [-inner_px, outer_px]; None when the
+    window leaves the image."""
+    h_px, w_px = image.shape
+    half = np.abs(m).sum(axis=1) + outer_px + 1.0  # bounding half-extents of the ellipse plus band
+    u0, v0 = np.floor(centre - half).astype(int)
+    u1, v1 = np.ceil(centre + half).astype(int)
+    if u0 < 0 or v0 < 0 or u1 >= w_px or v1 >= h_px:
+        return None
+    vv, uu = np.mgrid[v0 : v1 + 1, u0 : u1 + 1]
+    u, v = uu.ravel().astype(np.float64), vv.ravel().astype(np.float64)
+    p = np.array([centre[0], centre[1], m[0, 0], m[0, 1], m[1, 1]])
+    d, _ = edge_distance_px(p, u, v)
+    keep = (d >= -inner_px) & (d <= outer_px)
+    return u[keep], v[keep], image[v0 : v1 + 1, u0 : u1 + 1].ravel()[keep].astype(np.float64)
+
+
+def _jacobian(params: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """(N, 8) central-difference Jacobian of disc_model (steps scaled to each parameter's size)."""
+    # b and a enter linearly (any step is exact); the others are px-sized and smooth
+    steps = 1e-4 * np.maximum(1.0, np.abs(params))
+    jac = np.empty((len(u), len(params)))
+    for k in range(len(params)):
+        dp = np.zeros_like(params)
+        dp[k] = steps[k]
+        jac[:, k] = (disc_model(params + dp, u, v) - disc_model(params - dp, u, v)) / (2 * steps[k])
+    return jac
+
+
+def fit_disc(
+    image: np.ndarray,
+    centre0: np.ndarray,
+    m0: np.ndarray,
+    settings: DetectSettings,
+    outer_limit_px: float,
+    background0: float,
+    contrast0: float,
+) -> DiscFit | None:
+    """Least-squares fit of `disc_model` to the linear image around a predicted ellipse (centre0 (2,),
+    m0 (2, 2)). outer_limit_px: how far outside the edge pixels may be taken before other plate features start.
+    Returns None when the pixel window leaves the image."""
+    from scipy.optimize import least_squares
+
+    params = np.array([centre0[0], centre0[1], m0[0, 0], m0[0, 1], m0[1, 1], background0, contrast0, 0.7])
+    band = settings.annulus_px
+    for _attempt in range(2):
+        outer = min(band, outer_limit_px)
+        pix = _annulus(image, params[:2], params[2:5].take([0, 1, 1, 2]).reshape(2, 2), band, outer)
+        if pix is None:
+            return None
+        u, v, val = pix
+        if len(u) < 12:
+            return None
+        res = least_squares(
+            lambda p: disc_model(p, u, v) - val, params, method="lm", x_scale="jac", xtol=1e-10, ftol=1e-10
+        )
+        params = res.x
+        params[7] = abs(params[7])
+        # a wider edge than the band assumed: widen the band to 3.5 edge widths and refit once
+        if 3.5 * params[7] + 1.0 <= band:
+            break
+        band = 3.5 * params[7] + 1.0
+    resid = disc_model(params, u, v) - val
+    dof = max(len(u) - len(params), 1)
+    sigma2 = float(resid @ resid) / dof
+    jac = _jacobian(params, u, v)
+    try:
+        cov = sigma2 * np.linalg.inv(jac.T @ jac)
+    except np.linalg.LinAlgError:
+        cov = np.full((8, 8), np.nan)
+    _, ang = edge_distance_px(params, u, v)
+    sector = np.floor((ang + np.pi) / (2 * np.pi) * settings.sectors).astype(int) % settings.sectors
+    counts = np.bincount(sector, minlength=settings.sectors)
+    sums = np.bincount(sector, weights=resid * resid, minlength=settings.sectors)
+    sector_rms = np.sqrt(np.where(counts >= 4, sums / np.maximum(counts, 1), 0.0))
+    return DiscFit(
+        params=params,
+        centre_px=params[:2].copy(),
+        cov_px2=cov[:2, :2],
+        residual_rms=math.sqrt(sigma2),
+        sector_rms=sector_rms,
+        n_pixels=len(u),
+        converged=bool(res.success),
+    )
+
+
+def _sample_bilinear(image: np.ndarray, uv: np.ndarray) -> np.ndarray:
+    from scipy.ndimage import map_coordinates
+
+    return map_coordinates(image, [uv[:, 1], uv[:, 0]], order=1, mode="nearest")
+
+
+def marker_levels(image: np.ndarray, image_from_plate: np.ndarray, layout: PlateLayout) -> tuple[float, float]:
+    """(black, white) linear levels of a marker: medians at the centres of its black border modules and of
+    its white quiet-zone modules. The disc's contrast must match (same paint, same plate)."""
+    t = layout.texture_modules
+    q = layout.quiet_zone_modules
+    idx = np.arange(t)
+    rr, cc = np.meshgrid(idx, idx, indexing="ij")
+    ring_white = (rr < q) | (rr >= t - q) | (cc < q) | (cc >= t - q)
+    ring_black = ~ring_white & ((rr == q) | (rr == t - q - 1) | (cc == q) | (cc == t - q - 1))
+    a = layout.quiet_min_m[0] + (cc + 0.5) * layout.module_m
+    b = layout.quiet_max_m[1] - (rr + 0.5) * layout.module_m
+    pts = np.column_stack([a.ravel(), b.ravel()])
+    uv = apply_h(image_from_plate, pts)
+    vals = _sample_bilinear(image, uv).reshape(t, t)
+    return float(np.median(vals[ring_black])), float(np.median(vals[ring_white]))
+
+
+# ------------------------------------------------------------------------------------------------ detection
+
+
+@dataclass
+class Detection:
+    """An accepted target: centre (u, v) px with covariance (2, 2), and quality figures (DETECTION_COLUMNS)."""
+
+    target_id: int
+    u_px: float
+    v_px: float
+    cov_px2: np.ndarray
+    quality: dict[str, float] = field(default_factory=dict)
+
+
+@dataclass
+class Rejection:
+    """A candidate that failed a test: id (-1 if none), where it was (px) and why."""
+
+    target_id: int
+    u_px: float
+    v_px: float
+    reason: str
+
+
+@dataclass
+class ImageDetections:
+    """Everything detect_image found in one image. noise_sigma: the image's median fit residual RMS."""
+
+    detections: list[Detection]
+    rejections: list[Rejection]
+    shape: tuple[int, int]
+    noise_sigma: float
+    n_markers: int
+
+
+def aruco_detector(layout: PlateLayout, shape: tuple[int, int], settings: DetectSettings):
+    import cv2
+
+    params = cv2.aruco.DetectorParameters()
+    # OpenCV measures perimeters relative to the larger image side; its default 0.03 would reject the small
+    # markers of a large image (47 px in 11700 px) — set it from the smallest marker we want instead
+    params.minMarkerPerimeterRate = max(1e-4, 4.0 * settings.min_marker_side_px / max(shape))
+    params.maxMarkerPerimeterRate = 4.0
+    if settings.corner_refine == "subpix":
+        params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX
+    dictionary = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, layout.marker_dictionary))
+    return cv2.aruco.ArucoDetector(dictionary, params)
+
+
+def detect_image(
+    image: np.ndarray,
+    layout: PlateLayout,
+    n_targets: int,
+    settings: DetectSettings = DetectSettings(),
+    intrinsics: Intrinsics | None = None,
+    eccentricity: str = "auto",
+) -> ImageDetections:
+    """Detect, identify and locate every target plate in a linear image (H, W) float.
+
+    n_targets: valid ids are 0..n_targets-1 (the test object). Uses nothing but the pixels, the plate design
+    and (optionally) the camera's interior orientation. eccentricity: "pose" corrects the fitted ellipse
+    centre with the rigid marker pose (needs `intrinsics`), "homography" with the free marker homography
+    (noisier, docs/detect.md), "none" leaves the ellipse centre; "auto" = pose when intrinsics are given,
+    else homography. Returns accepted detections and rejections with reasons.
+    """
+    if eccentricity == "auto":
+        eccentricity = "pose" if intrinsics is not None else "homography"
+    if eccentricity not in ("pose", "homography", "none"):
+        raise DetectError(f"eccentricity: expected 'auto', 'pose', 'homography' or 'none', found {eccentricity!r}")
+    if eccentricity == "pose" and intrinsics is None:
+        raise DetectError("eccentricity 'pose': expected camera intrinsics, found none; fix: pass intrinsics")
+    image = np.asarray(image)
+    if image.ndim != 2:
+        raise DetectError(f"image: expected a single-channel (H, W) array, found shape {image.shape}")
+    image = image.astype(np.float32, copy=False)
+    u8, black, white = tone_map_u8(image)
+    corners, ids, _ = aruco_detector(layout, image.shape, settings).detectMarkers(u8)
+    ids = [] if ids is None else [int(i) for i in np.asarray(ids).ravel()]
+    rejections: list[Rejection] = []
+    counts: dict[int, int] = {}
+    for i in ids:
+        counts[i] = counts.get(i, 0) + 1
+
+    candidates = []  # (id, H, fit, predicted centre, predicted M, marker contrast)
+    disc_corners = np.array([[0.0, 0.0]])
+    for i, c in zip(ids, corners):
+        c = np.asarray(c, dtype=float).reshape(4, 2)
+        centre_marker = c.mean(axis=0)
+        if not 0 <= i < n_targets:
+            rejections.append(Rejection(i, *centre_marker, f"id {i} outside the test object's 0..{n_targets - 1}"))
+            continue
+        if counts[i] > 1:
+            rejections.append(Rejection(i, *centre_marker, f"id {i} decoded {counts[i]} times: ambiguous"))
+            continue
+        h = homography_image_from_plate(c, layout)
+        try:
+            centre0, m0 = ellipse_from_conic(circle_image_conic(h, layout.disc_radius_m))
+        except (ValueError, np.linalg.LinAlgError):
+            rejections.append(Rejection(i, *centre_marker, "marker homography gives no disc ellipse"))
+            continue
+        black_m, white_m = marker_levels(image, h, layout)
+        rho0 = math.sqrt(abs(np.linalg.det(m0)))
+        # black surround between the disc edge and the marker's quiet zone, in px along the plate's a axis
+        gap_m = layout.quiet_min_m[0] - layout.disc_radius_m
+        outer_limit = 0.8 * gap_m / layout.disc_radius_m * rho0
+        fit = fit_disc(image, centre0, m0, settings, outer_limit, black_m, white_m - black_m)
+        if fit is None:
+            rejections.append(Rejection(i, *apply_h(h, disc_corners)[0], "disc window not inside the image (partial)"))
+            continue
+        if eccentricity == "pose":
+            hp = pose_homography(c, layout, intrinsics)
+            h_ecc = hp if hp is not None else h
+        else:
+            h_ecc = h
+        candidates.append((i, h_ecc, fit, centre0, m0, white_m - black_m))
+
+    fits_ok = [c[2].residual_rms for c in candidates if c[2].converged and np.isfinite(c[2].residual_rms)]
+    noise = float(np.median(fits_ok)) if fits_ok else float("nan")
+    detections = []
+    for i, h, fit, centre0, m0, contrast_m in candidates:
+        p = fit.params
+        rho0 = math.sqrt(abs(np.linalg.det(m0)))
+        try:
+            rho = math.sqrt(abs(np.linalg.det(fit.m_px)))
+            eig = np.linalg.eigvalsh(fit.m_px)
+            ecc = np.zeros(2) if eccentricity == "none" else eccentricity_px(h, layout.disc_radius_m)
+            centre = fit.centre_px - ecc
+        except np.linalg.LinAlgError:
+            rejections.append(Rejection(i, *centre0, "fit gave a degenerate ellipse"))
+            continue
+        floor = settings.residual_floor * abs(p[6])
+        limit = max(settings.max_residual_ratio * noise, floor)
+        sector_limit = max(settings.max_sector_ratio * noise, 1.5 * floor)
+        reason = None
+        if not fit.converged or not np.all(np.isfinite(fit.cov_px2)) or eig.min() <= 0:
+            reason = "fit did not converge"
+        elif not settings.contrast_range[0] <= p[6] / contrast_m <= settings.contrast_range[1]:
+            reason = f"disc contrast {p[6]:.3g} unlike the marker's {contrast_m:.3g}"
+        elif abs(rho / rho0 - 1) > settings.max_radius_error:
+            reason = f"radius {rho:.2f} px, predicted {rho0:.2f} px"
+        elif np.hypot(*(fit.centre_px - centre0)) > settings.max_centre_shift * rho0 + 1.5:
+            reason = f"centre {np.hypot(*(fit.centre_px - centre0)):.2f} px from the marker's prediction"
+        elif fit.residual_rms > limit:
+            reason = f"fit residual {fit.residual_rms:.3g} above {limit:.3g} (noise {noise:.3g})"
+        elif fit.sector_rms.max() > sector_limit:
+            reason = f"sector residual {fit.sector_rms.max():.3g} above {sector_limit:.3g}: occluded or partial"
+        if reason is not None:
+            rejections.append(Rejection(i, float(centre[0]), float(centre[1]), reason))
+            continue
+        quality = {
+            "radius_px": rho,
+            "axis_ratio": float(eig.min() / eig.max()),
+            "edge_width_px": float(p[7]),
+            "contrast": float(p[6]),
+            "background": float(p[5]),
+            "residual_rms": fit.residual_rms,
+            "residual_snr": float(p[6] / max(fit.residual_rms, 1e-12)),
+            "max_sector_rms": float(fit.sector_rms.max()),
+            "ecc_u_px": float(fit.centre_px[0] - centre[0]),
+            "ecc_v_px": float(fit.centre_px[1] - centre[1]),
+            "n_pixels": fit.n_pixels,
+        }
+        detections.append(Detection(i, float(centre[0]), float(centre[1]), fit.cov_px2, quality))
+    detections.sort(key=lambda d: d.target_id)
+    return ImageDetections(detections, rejections, image.shape, noise, len(ids))

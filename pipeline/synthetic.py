@@ -1,0 +1,204 @@
+"""Analytic test images of target plates with known centres. Pure numpy, no I/O, no Mitsuba.
+
+Why a second image source beside the render stage: the detector's tests and benchmark need images whose
+target centres are known exactly and which are cheap enough for CI, and they must not share the renderer's
+code paths (a bug in both would cancel). Each plate is drawn through a known homography `image_from_plate`
+(3, 3) that maps plate coordinates (a along +X, b along +Z, metres from the disc centre, homogeneous) to OpenCV
+pixels (u right, v down, centres at integers). The disc centre's true image is `image_from_plate @ (0, 0, 1)`.
+
+Pixel values are pixel-area integrals of the plate's radiance (white 1.0, black and background 0.0, as
+scenes/three_plane.yaml), computed by supersampling: a coarse pass (4 x 4 samples) finds the pixels an edge
+crosses and those are resampled on a fine regular grid (disc edge: default 32 x 32, area error below 1e-3 of a
+pixel per edge pixel; marker edges 8 x 8, enough to decode; the disc-centre bias this leaves is below 2e-4 px, see tests/test_synthetic.py). Blur and noise are
+then applied as the render stage's sensor model does (Gaussian blur of the linear image, then noise).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .targets import PlateLayout, marker_texture
+
+
+@dataclass(frozen=True)
+class PlateInstance:
+    """One plate to draw: its marker id and the homography (3, 3) from plate metres to image pixels."""
+
+    marker_id: int
+    image_from_plate: np.ndarray
+
+    @property
+    def centre_px(self) -> np.ndarray:
+        """(2,) the true image (u, v) of the disc centre (the target point)."""
+        h = self.image_from_plate @ np.array([0.0, 0.0, 1.0])
+        return h[:2] / h[2]
+
+
+def fronto_parallel(centre_px: tuple[float, float], px_per_m: float) -> np.ndarray:
+    """(3, 3) image_from_plate of a plate parallel to the image plane: +a right, +b up (v down)."""
+    u0, v0 = centre_px
+    return np.array([[px_per_m, 0.0, u0], [0.0, -px_per_m, v0], [0.0, 0.0, 1.0]])
+
+
+def tilted(
+    centre_px: tuple[float, float],
+    px_per_m: float,
+    principal_distance_px: float,
+    tilt_deg: float,
+    axis: str = "vertical",
+) -> np.ndarray:
+    """(3, 3) image_from_plate of a plate rotated by `tilt_deg` about its vertical (b) or horizontal (a) axis
+    through the disc centre, seen by a pinhole camera of principal distance `principal_distance_px` whose
+    principal point is at the image of the disc centre minus nothing (the centre is on the optical axis when
+    centre_px is the principal point; elsewhere this is the same camera shifted, which keeps the geometry
+    exact). Scale: `px_per_m` at the disc centre before tilting (distance = c_px / px_per_m)."""
+    t = np.radians(tilt_deg)
+    dist_m = principal_distance_px / px_per_m
+    if axis == "vertical":  # plate a axis turns towards the camera's depth axis
+        r1 = np.array([np.cos(t), 0.0, np.sin(t)])
+        r2 = np.array([0.0, 1.0, 0.0])
+    elif axis == "horizontal":
+        r1 = np.array([1.0, 0.0, 0.0])
+        r2 = np.array([0.0, np.cos(t), np.sin(t)])
+    else:
+        raise ValueError(f"axis: expected 'vertical' or 'horizontal', found {axis!r}")
+    # camera frame: x right, y up, z = depth away from the camera; plate point p = a r1 + b r2 + (0, 0, D)
+    k = np.array([[principal_distance_px, 0.0, centre_px[0]], [0.0, -principal_distance_px, centre_px[1]], [0, 0, 1]])
+    return k @ np.column_stack([r1, r2, [0.0, 0.0, dist_m]])
+
+
+def plate_radiance(layout: PlateLayout, texture: np.ndarray, a_m: np.ndarray, b_m: np.ndarray) -> np.ndarray:
+    """Radiance (same shape as a_m) of one plate at plate coordinates (a, b) in metres: the white disc,
+    the marker texture inside its quiet-zone square, black elsewhere (backing and background are both 0)."""
+    out = (a_m * a_m + b_m * b_m <= layout.disc_radius_m**2).astype(np.float64)
+    t = texture.shape[0]
+    col = np.floor((a_m - layout.quiet_min_m[0]) / layout.module_m).astype(np.int64)
+    row = np.floor((layout.quiet_max_m[1] - b_m) / layout.module_m).astype(np.int64)
+    inside = (col >= 0) & (col < t) & (row >= 0) & (row < t)
+    out[inside] = texture[row[inside], col[inside]]
+    return out
+
+
+def _sample(plate_from_image: np.ndarray, layout, texture, u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    p = plate_from_image
+    w = p[2, 0] * u + p[2, 1] * v + p[2, 2]
+    a = (p[0, 0] * u + p[0, 1] * v + p[0, 2]) / w
+    b = (p[1, 0] * u + p[1, 1] * v + p[1, 2]) / w
+    return plate_radiance(layout, texture, a, b)
+
+
+def _pixel_means(plate_from_image, layout, texture, us: np.ndarray, vs: np.ndarray, n: int) -> np.ndarray:
+    """Mean of an n x n regular grid of samples over each pixel (us, vs: (K,) pixel centres)."""
+    off = (np.arange(n) + 0.5) / n - 0.5
+    du, dv = np.meshgrid(off, off, indexing="xy")
+    out = np.empty(len(us))
+    chunk = max(1, 2_000_000 // (n * n))
+    for s in range(0, len(us), chunk):
+        uu = us[s : s + chunk, None] + du.ravel()[None]
+        vv = vs[s : s + chunk, None] + dv.ravel()[None]
+        out[s : s + chunk] = _sample(plate_from_image, layout, texture, uu, vv).mean(axis=1)
+    return out
+
+
+def draw_plate(
+    image: np.ndarray, layout: PlateLayout, plate: PlateInstance, fine: int = 32, coarse: int = 4
+) -> None:
+    """Add one plate's pixel-area-integrated radiance to `image` (H, W) float64 in place.
+
+    Only the plate's bounding box is touched; plates must not overlap (as on the test object), except when
+    used deliberately to occlude: later plates replace earlier ones inside their own backing rectangle.
+    """
+    h_px, w_px = image.shape
+    hmat = np.asarray(plate.image_from_plate, dtype=float)
+    corners = np.array(
+        [[layout.plate_min_m[0], layout.plate_min_m[1]], [layout.plate_max_m[0], layout.plate_min_m[1]],
+         [layout.plate_max_m[0], layout.plate_max_m[1]], [layout.plate_min_m[0], layout.plate_max_m[1]]]
+    )  # fmt: skip
+    hc = np.column_stack([corners, np.ones(4)]) @ hmat.T
+    uv = hc[:, :2] / hc[:, 2:]
+    u0, v0 = np.maximum(np.floor(uv.min(axis=0)).astype(int) - 1, 0)
+    u1, v1 = np.minimum(np.ceil(uv.max(axis=0)).astype(int) + 1, [w_px - 1, h_px - 1])
+    if u1 < u0 or v1 < v0:
+        return
+    vv, uu = np.mgrid[v0 : v1 + 1, u0 : u1 + 1]
+    us, vs = uu.ravel().astype(float), vv.ravel().astype(float)
+    plate_from_image = np.linalg.inv(hmat)
+    texture = marker_texture(layout, plate.marker_id).astype(np.float64)
+    # coarse pass; pixels whose coarse samples disagree (or whose neighbours' do) hold an edge
+    means = _pixel_means(plate_from_image, layout, texture, us, vs, coarse)
+    grid = means.reshape(vv.shape)
+    edge = (grid > 0) & (grid < 1)
+    from scipy.ndimage import binary_dilation
+
+    edge = binary_dilation(edge, iterations=1).ravel()
+    a_b = np.column_stack([us, vs, np.ones_like(us)]) @ plate_from_image.T
+    a_m, b_m = a_b[:, 0] / a_b[:, 2], a_b[:, 1] / a_b[:, 2]
+    # the disc edge carries the measurement and gets the fine grid; marker edges only need to be decoded
+    near_disc = np.hypot(a_m, b_m) < layout.disc_radius_m + 0.5 * (layout.marker_centre_m[0] - 2 * layout.disc_radius_m)
+    for sel, n in ((edge & near_disc, fine), (edge & ~near_disc, min(fine, 8))):
+        if sel.any():
+            means[sel] = _pixel_means(plate_from_image, layout, texture, us[sel], vs[sel], n)
+    # the plate's backing rectangle replaces what was there (an occluding plate hides what lies behind it)
+    inside = (
+        (a_m >= layout.plate_min_m[0]) & (a_m <= layout.plate_max_m[0])
+        & (b_m >= layout.plate_min_m[1]) & (b_m <= layout.plate_max_m[1])
+    )  # fmt: skip
+    sub = image[v0 : v1 + 1, u0 : u1 + 1].ravel()
+    # outside the backing keep the old value; inside take the new one; pixels the backing edge crosses add
+    # (the backing is black, so an edge pixel of it is the old content times the uncovered fraction: ignored
+    # here because the backing only meets black background on the test object)
+    sub = np.where(inside, means, np.maximum(sub, means))
+    image[v0 : v1 + 1, u0 : u1 + 1] = sub.reshape(vv.shape)
+
+
+def synthetic_image(
+    shape: tuple[int, int],
+    layout: PlateLayout,
+    plates: list[PlateInstance],
+    blur_sigma_px: float = 0.0,
+    noise_sigma: float = 0.0,
+    rng: np.random.Generator | None = None,
+    fine: int = 32,
+) -> np.ndarray:
+    """(H, W) float32 linear image of the plates (white 1.0 on black 0.0), blurred by a Gaussian of
+    `blur_sigma_px` and with additive Gaussian noise of standard deviation `noise_sigma` (radiance units)."""
+    image = np.zeros(shape, dtype=np.float64)
+    for p in plates:
+        draw_plate(image, layout, p, fine=fine)
+    if blur_sigma_px > 0:
+        from scipy.ndimage import gaussian_filter
+
+        image = gaussian_filter(image, blur_sigma_px, mode="nearest", truncate=4.0)
+    if noise_sigma > 0:
+        rng = rng if rng is not None else np.random.default_rng(0)
+        image = image + rng.normal(0.0, noise_sigma, size=image.shape)
+    return image.astype(np.float32)
+
+
+def grid_of_plates(
+    layout: PlateLayout,
+    ids: list[int],
+    px_per_m: float,
+    columns: int,
+    rng: np.random.Generator,
+    spacing_m: tuple[float, float] | None = None,
+    origin_px: tuple[float, float] = (0.0, 0.0),
+) -> tuple[tuple[int, int], list[PlateInstance]]:
+    """Fronto-parallel plates on a grid with random sub-pixel centre offsets (uniform in [0, 1) px).
+
+    Returns the image shape (H, W) that holds them with a margin, and the plates."""
+    size = layout.plate_max_m - layout.plate_min_m
+    step = np.asarray(spacing_m) if spacing_m is not None else size * np.array([1.15, 1.3])
+    rows = int(np.ceil(len(ids) / columns))
+    margin_px = 0.25 * size[1] * px_per_m + 4
+    plates = []
+    for k, i in enumerate(ids):
+        r, c = divmod(k, columns)
+        u = origin_px[0] + margin_px + (c * step[0] - layout.plate_min_m[0]) * px_per_m + rng.uniform()
+        v = origin_px[1] + margin_px + (r * step[1] + layout.plate_max_m[1]) * px_per_m + rng.uniform()
+        plates.append(PlateInstance(int(i), fronto_parallel((u, v), px_per_m)))
+    w = int(np.ceil(2 * margin_px + (columns - 1) * step[0] * px_per_m + size[0] * px_per_m)) + 2
+    h = int(np.ceil(2 * margin_px + (rows - 1) * step[1] * px_per_m + size[1] * px_per_m)) + 2
+    return (h, w), plates
