@@ -39,7 +39,7 @@ IMAGE_SUFFIXES = (".exr", ".png", ".tif", ".tiff", ".jpg", ".jpeg")
 DETECTION_COLUMNS = (
     "target_id", "u_px", "v_px", "sigma_u_px", "sigma_v_px", "cov_uv_px2", "x_mm", "z_mm",
     "radius_px", "axis_ratio", "edge_width_px", "contrast", "background", "residual_rms", "residual_snr",
-    "max_sector_rms", "ecc_u_px", "ecc_v_px", "n_pixels",
+    "max_sector_rms", "anisotropy_px", "anisotropy_snr", "ecc_u_px", "ecc_v_px", "n_pixels",
 )  # fmt: skip
 
 
@@ -244,9 +244,9 @@ def pose_homography(corners_px: np.ndarray, layout: PlateLayout, intrinsics: Int
     """(3, 3) image_from_plate = K [r1 r2 t] of the rigid plate pose that best fits the 4 marker corners
     (planar PnP, IPPE; of its two solutions the one with the smaller reprojection error). None on failure.
 
-    Why a pose and not the free homography: the free 8-dof homography of a small marker carries a spurious
-    projective part (its vanishing line is set by 0.05 px corner noise), which moved the eccentricity
-    correction of a fronto-parallel plate by 0.02 px; a rigid pose with the calibrated K cannot (docs/detect.md).
+    Used only to choose between the two plate normals that the fitted disc ellipse allows (`circle_normals`):
+    the marker's own tilt estimate is too noisy to correct with (a free 8-dof homography of a small marker moved
+    the correction of a fronto-parallel plate by 0.02 px, docs/detect.md) but it has no two-fold ambiguity.
     """
     import cv2
 
@@ -264,6 +264,31 @@ def pose_homography(corners_px: np.ndarray, layout: PlateLayout, intrinsics: Int
     r, _ = cv2.Rodrigues(rvecs[best])
     h = intrinsics.k @ np.column_stack([r[:, 0], r[:, 1], np.asarray(tvecs[best]).ravel()])
     return h / h[2, 2]
+
+
+def circle_normals(conic: np.ndarray, intrinsics: Intrinsics) -> np.ndarray:
+    """(2, 3) the two unit normals (OpenCV camera frame) of planes whose sections of the cone through the image
+    conic (3, 3) are circles: n = a e1 ± b e3 from the eigen-decomposition l1 >= l2 > 0 > l3 of K^T C K, with
+    a = sqrt((l1 - l2) / (l1 - l3)), b = sqrt((l2 - l3) / (l1 - l3)). Checked against known poses in tests."""
+    k = intrinsics.k
+    q = k.T @ conic @ k
+    w, vec = np.linalg.eigh(q)
+    if (w > 0).sum() == 1:
+        w = -w
+    order = np.argsort(w)[::-1]
+    w, vec = w[order], vec[:, order]
+    l1, l2, l3 = w
+    a = math.sqrt(max(l1 - l2, 0.0) / (l1 - l3))
+    b = math.sqrt(max(l2 - l3, 0.0) / (l1 - l3))
+    return np.array([a * vec[:, 0] + b * vec[:, 2], a * vec[:, 0] - b * vec[:, 2]])
+
+
+def centre_from_normal(conic: np.ndarray, intrinsics: Intrinsics, normal: np.ndarray) -> np.ndarray:
+    """(2,) image of a circle's centre: the pole, w.r.t. its image conic, of the vanishing line K^-T n of its
+    plane (a circle's centre is the pole of the line at infinity; projection keeps poles and polars)."""
+    line = np.linalg.inv(intrinsics.k).T @ normal
+    p = np.linalg.solve(conic, line)
+    return p[:2] / p[2]
 
 
 def eccentricity_px(image_from_plate: np.ndarray, radius_m: float) -> np.ndarray:
@@ -316,6 +341,7 @@ class DiscFit:
     params: np.ndarray
     centre_px: np.ndarray
     cov_px2: np.ndarray
+    cov_params: np.ndarray  # (8, 8)
     residual_rms: float
     sector_rms: np.ndarray
     n_pixels: int
@@ -406,6 +432,7 @@ def fit_disc(
         params=params,
         centre_px=params[:2].copy(),
         cov_px2=cov[:2, :2],
+        cov_params=cov,
         residual_rms=math.sqrt(sigma2),
         sector_rms=sector_rms,
         n_pixels=len(u),
@@ -545,11 +572,10 @@ def detect_image(
         if fit is None:
             rejections.append(Rejection(i, *apply_h(h, disc_corners)[0], "disc window not inside the image (partial)"))
             continue
+        h_ecc = h
         if eccentricity == "pose":
             hp = pose_homography(c, layout, intrinsics)
             h_ecc = hp if hp is not None else h
-        else:
-            h_ecc = h
         candidates.append((i, h_ecc, fit, centre0, m0, white_m - black_m))
 
     fits_ok = [c[2].residual_rms for c in candidates if c[2].converged and np.isfinite(c[2].residual_rms)]
@@ -561,8 +587,29 @@ def detect_image(
         try:
             rho = math.sqrt(abs(np.linalg.det(fit.m_px)))
             eig = np.linalg.eigvalsh(fit.m_px)
-            ecc = np.zeros(2) if eccentricity == "none" else eccentricity_px(h, layout.disc_radius_m)
-            centre = fit.centre_px - ecc
+            m11, m12, m22 = p[2], p[3], p[4]
+            cp = fit.cov_params
+            anisotropy = math.hypot(m11 - m22, 2 * m12)  # eigenvalue difference of M, px
+            sigma_aniso = math.sqrt(max(0.5 * (cp[2, 2] + cp[4, 4] - 2 * cp[2, 4] + 4 * cp[3, 3]), 0.0))
+            # a disc whose ellipticity is within its noise (Rayleigh 3.5 sigma: 0.2 % false alarms) is taken as
+            # parallel to the image plane: its tilt would be sqrt-noise (ellipticity ~ tilt^2) and correcting
+            # with it adds more error than it removes (measured, docs/detect.md)
+            significant = anisotropy > 3.5 * sigma_aniso
+            if eccentricity == "pose" and not significant:
+                centre = fit.centre_px.copy()
+            elif eccentricity == "pose":
+                # the plate normal from the fitted ellipse itself (precise: it is set by the whole edge), of
+                # its two solutions the one nearer the marker pose's normal (which is noisy but unambiguous)
+                conic = conic_from_ellipse(fit.centre_px, fit.m_px)
+                n_marker = np.linalg.inv(intrinsics.k) @ h[:, 0]
+                n_marker = np.cross(n_marker, np.linalg.inv(intrinsics.k) @ h[:, 1])
+                normals = circle_normals(conic, intrinsics)
+                n = normals[int(np.argmax(np.abs(normals @ n_marker) / np.linalg.norm(n_marker)))]
+                centre = centre_from_normal(conic, intrinsics, n)
+            elif eccentricity == "homography":
+                centre = fit.centre_px - eccentricity_px(h, layout.disc_radius_m)
+            else:
+                centre = fit.centre_px.copy()
         except np.linalg.LinAlgError:
             rejections.append(Rejection(i, *centre0, "fit gave a degenerate ellipse"))
             continue
@@ -594,6 +641,8 @@ def detect_image(
             "residual_rms": fit.residual_rms,
             "residual_snr": float(p[6] / max(fit.residual_rms, 1e-12)),
             "max_sector_rms": float(fit.sector_rms.max()),
+            "anisotropy_px": anisotropy,
+            "anisotropy_snr": anisotropy / max(sigma_aniso, 1e-15),
             "ecc_u_px": float(fit.centre_px[0] - centre[0]),
             "ecc_v_px": float(fit.centre_px[1] - centre[1]),
             "n_pixels": fit.n_pixels,
@@ -601,3 +650,158 @@ def detect_image(
         detections.append(Detection(i, float(centre[0]), float(centre[1]), fit.cov_px2, quality))
     detections.sort(key=lambda d: d.target_id)
     return ImageDetections(detections, rejections, image.shape, noise, len(ids))
+
+
+def detection_rows(result: ImageDetections, film=None) -> list[dict[str, object]]:
+    """detections.csv rows (DETECTION_COLUMNS). film: an object with film_from_pixel((N, 2)) → (N, 2) mm
+    (render.FilmGeometry); without it x_mm, z_mm are left empty."""
+    rows = []
+    uv = np.array([[d.u_px, d.v_px] for d in result.detections]).reshape(-1, 2)
+    xz = film.film_from_pixel(uv) if film is not None and len(uv) else np.full((len(uv), 2), np.nan)
+    for d, (x_mm, z_mm) in zip(result.detections, xz):
+        row: dict[str, object] = {
+            "target_id": d.target_id,
+            "u_px": d.u_px,
+            "v_px": d.v_px,
+            "sigma_u_px": float(np.sqrt(d.cov_px2[0, 0])),
+            "sigma_v_px": float(np.sqrt(d.cov_px2[1, 1])),
+            "cov_uv_px2": float(d.cov_px2[0, 1]),
+            "x_mm": float(x_mm),
+            "z_mm": float(z_mm),
+        }
+        row.update({k: (int(v) if k == "n_pixels" else float(v)) for k, v in d.quality.items()})
+        rows.append(row)
+    return rows
+
+
+def rejection_rows(result: ImageDetections) -> list[dict[str, object]]:
+    return [{"target_id": r.target_id, "u_px": float(r.u_px), "v_px": float(r.v_px), "reason": r.reason}
+            for r in result.rejections]  # fmt: skip
+
+
+# ------------------------------------------------------------------------------------------------ precision
+
+
+def sensor_variance(mu: np.ndarray, full_well_e: float | None, read_noise_e: float, bits: int | None) -> np.ndarray:
+    """Pixel variance (radiance units^2) of the render stage's sensor model at mean value mu (radiance 1.0 =
+    white): Poisson shot noise on full_well_e electrons per unit radiance, Gaussian read noise, and uniform
+    quantisation to `bits`."""
+    mu = np.clip(np.asarray(mu, dtype=float), 0.0, None)
+    var = np.zeros_like(mu)
+    if full_well_e is not None:
+        var = var + mu / full_well_e + (read_noise_e / full_well_e) ** 2
+    if bits is not None:
+        var = var + (1.0 / (2**bits - 1)) ** 2 / 12.0
+    return var
+
+
+def crlb_closed_form_px(radius_px: float, contrast: float, noise_sigma: float, blur_sigma_px: float) -> float:
+    """DESIGN.md's Cramér–Rao bound per axis for a disc centre under white Gaussian noise:
+    sigma >= (sigma_n / dI) / sqrt(pi rho J), J = 1 / (2 sqrt(pi) sqrt(sigma_b^2 + 1/12)) (the integral of the
+    squared line-spread function of the pixel box convolved with the Gaussian blur, taken as a Gaussian)."""
+    j = 1.0 / (2.0 * math.sqrt(math.pi) * math.sqrt(blur_sigma_px**2 + 1.0 / 12.0))
+    return (noise_sigma / contrast) / math.sqrt(math.pi * radius_px * j)
+
+
+def crlb_disc_px(
+    radius_px: float, background: float, contrast: float, blur_sigma_px: float, variance
+) -> float:
+    """The same bound for signal-dependent noise: sigma^2 >= 1 / (pi rho dI^2 J_eff) with
+    J_eff = ∫ g(s)^2 / Var(b + dI G(s)) ds over the edge profile (g the line-spread function, G its integral).
+    `variance(mu)` gives the pixel variance at mean mu. Equals crlb_closed_form_px for constant variance."""
+    w = math.sqrt(blur_sigma_px**2 + 1.0 / 12.0)
+    s = np.linspace(-8 * w, 8 * w, 4001)
+    g = np.exp(-0.5 * (s / w) ** 2) / (math.sqrt(2 * math.pi) * w)
+    mu = background + contrast * ndtr(-s / w)
+    var = np.asarray(variance(mu), dtype=float)
+    if np.any(var <= 0):
+        return 0.0
+    j_eff = float(np.trapezoid(g * g / var, s))
+    return 1.0 / math.sqrt(math.pi * radius_px * contrast**2 * j_eff)
+
+
+def crlb_numeric_px(
+    layout: PlateLayout, radius_px: float, blur_sigma_px: float, variance, step_px: float = 0.01
+) -> float:
+    """Cramér–Rao bound on u from the rendering model itself: a fronto-parallel plate drawn by
+    `synthetic` (pixel-area integral, Gaussian blur) shifted by ±step_px, I = Σ (∂μ/∂u)² / Var(μ) over pixels.
+    Position only (the other parameters are nearly orthogonal to it for a symmetric disc)."""
+    from . import synthetic
+
+    px_per_m = radius_px / layout.disc_radius_m
+    size = int(2 * radius_px + 12 * max(blur_sigma_px, 1.0) + 16)
+    shape = (size, size)
+    c = (size / 2 + 0.123, size / 2 + 0.377)
+
+    def render(du: float) -> np.ndarray:
+        plate = synthetic.PlateInstance(0, synthetic.fronto_parallel((c[0] + du, c[1]), px_per_m))
+        # only the disc matters: crop the window around it (the marker lies outside)
+        return synthetic.synthetic_image(shape, layout, [plate], blur_sigma_px=blur_sigma_px).astype(np.float64)
+
+    mu = render(0.0)
+    dmu = (render(step_px) - render(-step_px)) / (2 * step_px)
+    var = np.asarray(variance(mu), dtype=float)
+    info = float(np.sum(dmu * dmu / np.maximum(var, 1e-300)))
+    return 1.0 / math.sqrt(info) if info > 0 else float("inf")
+
+
+def evaluate(result: ImageDetections, truth: dict[str, np.ndarray], pitch_um: float, crlb_fn=None) -> dict:
+    """Precision of one image's detections against its truth (truth.csv columns as arrays).
+
+    A detection is *correct* when it lies within max(3 px, radius / 2) of its id's true centre,
+    *misidentified* when it lies there for another target, *false* otherwise. Errors are statistics over correct
+    detections of visible targets. crlb_fn(radius_px) → per-axis bound for that target (None: not computed).
+    """
+    tid = np.asarray(truth["target_id"], dtype=int)
+    tuv = np.column_stack([truth["u_px"], truth["v_px"]]).astype(float)
+    visible = np.asarray(truth["visible"]).astype(bool)
+    in_image = np.asarray(truth.get("in_image", visible)).astype(bool)
+    row_of = {int(t): k for k, t in enumerate(tid)}
+    errors, radii, sig = [], [], []
+    found = set()
+    n_false = n_misid = n_hidden = 0
+    for d in result.detections:
+        tol = max(3.0, 0.5 * d.quality.get("radius_px", 0.0))
+        k = row_of.get(d.target_id)
+        dist_own = np.hypot(*(tuv[k] - (d.u_px, d.v_px))) if k is not None else np.inf
+        if dist_own <= tol:
+            if visible[k]:
+                errors.append((d.u_px - tuv[k, 0], d.v_px - tuv[k, 1]))
+                radii.append(d.quality.get("radius_px", np.nan))
+                sig.append(np.sqrt(np.diag(d.cov_px2)))
+                found.add(d.target_id)
+            else:
+                n_hidden += 1  # right place, but truth says part of it is hidden: counted, not an error
+            continue
+        cand = np.flatnonzero(in_image)
+        near = cand[np.argmin(np.hypot(*(tuv[cand] - (d.u_px, d.v_px)).T))] if len(cand) else None
+        if near is not None and np.hypot(*(tuv[near] - (d.u_px, d.v_px))) <= tol:
+            n_misid += 1
+        else:
+            n_false += 1
+    err = np.asarray(errors, dtype=float).reshape(-1, 2)
+    n_vis = int(visible.sum())
+    out = {
+        "n_visible": n_vis,
+        "n_detected": len(result.detections),
+        "n_found": len(found),
+        "found_fraction": len(found) / n_vis if n_vis else float("nan"),
+        "n_misidentified": n_misid,
+        "n_false": n_false,
+        "n_hidden_accepted": n_hidden,
+        "n_rejected": len(result.rejections),
+        "noise_sigma": result.noise_sigma,
+    }
+    for ax, k in (("u", 0), ("v", 1)):
+        e = err[:, k]
+        mean = float(e.mean()) if len(e) else float("nan")
+        rms = float(np.sqrt((e * e).mean())) if len(e) else float("nan")
+        out[f"mean_{ax}_px"], out[f"rms_{ax}_px"] = mean, rms
+        out[f"mean_{ax}_um"], out[f"rms_{ax}_um"] = mean * pitch_um, rms * pitch_um
+        out[f"sigma_{ax}_px"] = float(np.sqrt(np.mean(np.asarray(sig)[:, k] ** 2))) if sig else float("nan")
+    if crlb_fn is not None and radii:
+        bounds = np.array([crlb_fn(r) for r in radii])
+        out["crlb_px"] = float(np.sqrt(np.mean(bounds**2)))
+        rms2 = math.sqrt(0.5 * (out["rms_u_px"] ** 2 + out["rms_v_px"] ** 2))
+        out["rms_over_crlb"] = rms2 / out["crlb_px"] if out["crlb_px"] > 0 else float("nan")
+    return out
