@@ -17,6 +17,11 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--overwrite", action="store_true", help="replace a run already in --out")
     p.add_argument("--workers", type=int, default=None, help="threads for the simulation (default: up to 2)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    d = sub.add_parser("detect", help="find, identify and locate the targets in a run folder's rendered images")
+    d.add_argument("config", help="YAML config the images were rendered from, e.g. configs/paper_table1.yaml")
+    d.add_argument("--out", required=True, help="run folder holding the renders (cases/<case>/<exposure>/image.exr)")
+    d.add_argument("--case", action="append", default=None, help="only this case (repeatable)")
+    d.add_argument("--quiet", action="store_true", help="no progress bar")
     return parser
 
 
@@ -30,6 +35,11 @@ def main(argv: list[str] | None = None) -> int:
                 raise PipelineError(f"--workers: expected a positive integer, found {args.workers}")
             run_dir = predict.main(args.config, args.out, args.overwrite, args.workers, show_progress=not args.quiet)
             print(f"wrote {run_dir}/comparison.csv and {run_dir}/report.md")
+        elif args.stage == "detect":
+            from . import detect
+
+            run_dir = detect.main(args.config, args.out, cases=args.case, show_progress=not args.quiet)
+            print(f"wrote detections.csv per exposure, {run_dir}/detect_summary.csv and {run_dir}/detect_report.md")
     except PipelineError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

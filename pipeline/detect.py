@@ -43,6 +43,9 @@ DETECTION_COLUMNS = (
 )  # fmt: skip
 
 
+REJECTION_COLUMNS = ("target_id", "u_px", "v_px", "reason")
+
+
 class DetectError(PipelineError):
     """An image or run folder the detect stage cannot work on."""
 
@@ -126,11 +129,12 @@ def _to_gray(raw: np.ndarray, bgr: bool) -> np.ndarray:
 
 
 def tone_map_u8(image: np.ndarray) -> tuple[np.ndarray, float, float]:
-    """(H, W) uint8 copy for ArUco: black level at the 1st percentile, white at the 90th percentile of the
-    bright pixels (robust to hot pixels and to images that are mostly background, as ROI renders).
+    """(H, W) uint8 copy for ArUco: black level at the median (target images are mostly black background, so
+    the median is the background level and its noise is clipped symmetrically), white at the 90th percentile of
+    the bright pixels (robust to hot pixels and to images that are mostly background, as ROI renders).
     Returns (u8, black, white) in the image's units."""
     sub = image[::4, ::4] if image.size > 4_000_000 else image
-    black = float(np.percentile(sub, 1.0))
+    black = float(np.median(sub))
     top = float(np.percentile(sub, 99.99))
     bright = sub[sub > black + 0.25 * (top - black)]
     white = float(np.percentile(bright, 90.0)) if bright.size else top
@@ -805,3 +809,197 @@ def evaluate(result: ImageDetections, truth: dict[str, np.ndarray], pitch_um: fl
         rms2 = math.sqrt(0.5 * (out["rms_u_px"] ** 2 + out["rms_v_px"] ** 2))
         out["rms_over_crlb"] = rms2 / out["crlb_px"] if out["crlb_px"] > 0 else float("nan")
     return out
+
+
+# ------------------------------------------------------------------------------------------------ run folder
+
+
+def read_truth(path: Path) -> dict[str, np.ndarray] | None:
+    """truth.csv as arrays (None when absent: real photographs have no truth)."""
+    import csv
+
+    if not path.is_file():
+        return None
+    with path.open(encoding="utf-8", newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    if not rows or not {"target_id", "u_px", "v_px", "visible"} <= set(rows[0]):
+        raise DetectError(
+            f"{path}: expected truth.csv columns target_id, u_px, v_px, visible, found "
+            f"{sorted(rows[0]) if rows else 'no rows'}; fix: re-render the exposure"
+        )
+    out = {}
+    for key in rows[0]:
+        vals = [r[key] for r in rows]
+        try:
+            out[key] = np.array([float(v) if v != "" else np.nan for v in vals])
+        except ValueError:
+            out[key] = np.array(vals)
+    return out
+
+
+def find_image(folder: Path) -> Path | None:
+    """The exposure's image: image.exr (linear float, preferred), else the first image.* we can read."""
+    for suffix in IMAGE_SUFFIXES:
+        p = folder / f"image{suffix}"
+        if p.is_file():
+            return p
+    return None
+
+
+def sensor_of(config):
+    """(blur_sigma_px, variance(mu)) of the config's render sensor, or (0, None) for a config without one."""
+    sensor = getattr(getattr(config, "render", None), "sensor", None)
+    if sensor is None:
+        return 0.0, None
+    blur = float(getattr(sensor, "blur_sigma_px", 0.0))
+    fw, rn, bits = getattr(sensor, "full_well_e", None), getattr(sensor, "read_noise_e", 0.0), getattr(sensor, "bits", None)
+    if fw is None and bits is None:
+        return blur, None
+    return blur, lambda mu: sensor_variance(mu, fw, rn, bits)
+
+
+def main(
+    config_path: str | Path,
+    run_dir: str | Path,
+    cases: list[str] | None = None,
+    show_progress: bool = True,
+    settings: DetectSettings = DetectSettings(),
+) -> Path:
+    """Detect targets in every rendered exposure of a run folder; write per exposure detections.csv and
+    rejections.csv, and for the run detect_summary.csv and detect_report.md (precision against truth.csv
+    where it exists). An image that cannot be read is reported and the others go on. Returns the folder."""
+    import json
+    import time
+
+    from . import runfolder
+    from .config import load_config
+    from .geometry import build_test_object
+    from .render import film_geometry  # the render stage's pixel ↔ film convention, not a second copy
+    from .targets import plate_layout, scene_description
+
+    config = load_config(config_path)
+    run_dir = Path(run_dir)
+    if not (run_dir / "cases").is_dir():
+        raise DetectError(
+            f"{run_dir}: expected a run folder holding renders (cases/<case>/<exposure>/image.exr), found "
+            f"{'no folder' if not run_dir.is_dir() else 'no cases/ in it'}; fix: run "
+            f"`python -m pipeline render {config_path} --out {run_dir}` first"
+        )
+    names = [c.name for c in config.cases]
+    if cases is not None:
+        unknown = sorted(set(cases) - set(names))
+        if unknown:
+            raise DetectError(f"--case: expected names from {config_path} ({', '.join(names)}), found {unknown}")
+    layout = plate_layout(config.test_object)
+    n_targets = len(build_test_object(config.test_object).target_id)
+    radiance = scene_description().get("radiance", {"white": 1.0, "black": 0.0})
+    contrast = float(radiance["white"]) - float(radiance["black"])
+    blur, variance = sensor_of(config)
+
+    todo = []
+    for case in config.cases:
+        if cases is not None and case.name not in cases:
+            continue
+        case_dir = run_dir / "cases" / case.name
+        for folder in sorted(p for p in case_dir.glob("*") if p.is_dir()) if case_dir.is_dir() else []:
+            todo.append((case, folder))
+    if not todo:
+        raise DetectError(f"{run_dir}/cases: expected exposure folders of the config's cases, found none; fix: render first")
+
+    summary = []
+    with runfolder.progress_bar("detect", total=len(todo), enabled=show_progress) as advance:
+        for case, folder in todo:
+            name = f"{case.name}/{folder.name}"
+            row: dict[str, object] = {"case": case.name, "exposure": folder.name}
+            try:
+                image_path = find_image(folder)
+                if image_path is None:
+                    raise DetectError(f"{folder}: expected image.exr (or .png/.tif/.jpg), found none; fix: render it")
+                camera = config.camera(case.camera)
+                film = film_geometry(camera, case.coverage_mm)
+                t0 = time.perf_counter()
+                image = load_image(image_path)
+                if image.shape != (film.height_px, film.width_px):
+                    raise DetectError(
+                        f"{image_path}: expected {film.width_px} x {film.height_px} px for camera {camera.name}, "
+                        f"found {image.shape[1]} x {image.shape[0]}; fix: render with this config"
+                    )
+                intrinsics = Intrinsics(camera.principal_distance_mm / film.pitch_mm, film.cx_px, film.cy_px)
+                result = detect_image(image, layout, n_targets, settings, intrinsics)
+                seconds = time.perf_counter() - t0
+                _write_table(folder / "detections.csv", detection_rows(result, film), DETECTION_COLUMNS)
+                _write_table(folder / "rejections.csv", rejection_rows(result), REJECTION_COLUMNS)
+                row.update({"image": image_path.name, "seconds": round(seconds, 3),
+                            "megapixels_per_s": image.size / 1e6 / seconds})  # fmt: skip
+                truth = read_truth(folder / "truth.csv")
+                if truth is not None:
+                    noise = variance if variance is not None else None
+                    crlb = (lambda r: crlb_disc_px(r, float(radiance["black"]), contrast, blur, noise)) if noise else None
+                    row.update(evaluate(result, truth, film.pitch_mm * 1e3, crlb))
+                else:
+                    row.update({"n_detected": len(result.detections), "n_rejected": len(result.rejections)})
+                row["error"] = ""
+            except PipelineError as exc:
+                row["error"] = str(exc).replace("\n", " ")
+            summary.append(row)
+            advance(name)
+    runfolder.write_csv(run_dir / "detect_summary.csv", summary)
+    runfolder.write_text(run_dir / "detect_report.md", report_markdown(config, summary, blur, variance is not None))
+    runfolder.write_text(run_dir / "detect.json", json.dumps({"settings": settings.__dict__}, indent=2, default=list) + "\n")
+    return run_dir
+
+
+def _write_table(path: Path, rows: list[dict[str, object]], columns: tuple[str, ...]) -> None:
+    """write_csv, but an image with no rows still gets the header (a reader can tell 'none' from 'missing')."""
+    from . import runfolder
+
+    if rows:
+        runfolder.write_csv(path, rows)
+    else:
+        runfolder.write_text(path, ",".join(columns) + "\n")
+
+
+def report_markdown(config, summary: list[dict[str, object]], blur_sigma_px: float, noisy: bool) -> str:
+    """Precision per image against truth, and the stage's done-when figures for the whole run."""
+
+    def f(v, fmt="{:.4f}"):
+        return "" if v is None or (isinstance(v, float) and math.isnan(v)) else fmt.format(v)
+
+    lines = [
+        f"# Detection precision — {config.name}",
+        "",
+        f"Sensor: blur σ {blur_sigma_px} px, {'noise as configured' if noisy else 'no noise configured (CRLB 0)'}. "
+        "Errors are detected minus true centre over correctly identified, visible targets; the Cramér–Rao bound "
+        "(CRLB) is the per-axis bound for each target's radius, RMS over the targets.",
+        "",
+        "| case | exposure | found / visible | misid. | false | hidden acc. | rejected | mean u, v px | RMS u, v px "
+        "| RMS u, v µm | σ̂ fit px | CRLB px | RMS / CRLB | MP/s | error |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in summary:
+        lines.append(
+            f"| {r['case']} | {r['exposure']} | {r.get('n_found', '')} / {r.get('n_visible', '')} | "
+            f"{r.get('n_misidentified', '')} | {r.get('n_false', '')} | {r.get('n_hidden_accepted', '')} | "
+            f"{r.get('n_rejected', '')} | {f(r.get('mean_u_px'))}, {f(r.get('mean_v_px'))} | "
+            f"{f(r.get('rms_u_px'))}, {f(r.get('rms_v_px'))} | {f(r.get('rms_u_um'), '{:.3f}')}, "
+            f"{f(r.get('rms_v_um'), '{:.3f}')} | {f(r.get('sigma_u_px'))} | {f(r.get('crlb_px'))} | "
+            f"{f(r.get('rms_over_crlb'), '{:.2f}')} | {f(r.get('megapixels_per_s'), '{:.1f}')} | {r.get('error', '')} |"
+        )
+    ok = [r for r in summary if not r.get("error") and "n_visible" in r]
+    if ok:
+        vis = sum(int(r["n_visible"]) for r in ok)
+        found = sum(int(r["n_found"]) for r in ok)
+        lines += [
+            "",
+            "## Done-when figures",
+            "",
+            f"- exposures measured: {len(ok)} of {len(summary)}",
+            f"- found / visible: {found} / {vis} ({100 * found / max(vis, 1):.2f} %)",
+            f"- misidentified: {sum(int(r['n_misidentified']) for r in ok)}; false: {sum(int(r['n_false']) for r in ok)}",
+            f"- worst |mean| per axis: {max(max(abs(r['mean_u_px']), abs(r['mean_v_px'])) for r in ok):.4f} px; "
+            f"worst RMS per axis: {max(max(r['rms_u_px'], r['rms_v_px']) for r in ok):.4f} px",
+        ]
+        ratios = [r["rms_over_crlb"] for r in ok if isinstance(r.get("rms_over_crlb"), float)]
+        if ratios:
+            lines.append(f"- RMS / CRLB: worst {max(ratios):.2f}, median {float(np.median(ratios)):.2f}")
+    return "\n".join(lines) + "\n"

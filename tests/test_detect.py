@@ -1,0 +1,195 @@
+"""Detect stage on analytic images with known centres (pipeline/synthetic.py), and its file boundary.
+
+Tolerances are stated per test; images are small (≤ 0.5 MP) so the whole file runs in well under a minute.
+"""
+
+import math
+
+import numpy as np
+import pytest
+
+from pipeline import detect, synthetic
+from pipeline.config import TestObjectConfig as _TestObjectConfig
+from pipeline.detect import DetectError, Intrinsics
+from pipeline.targets import plate_layout
+
+C_PX = 10_000.0  # principal distance of the P-31 at 10 µm pixels
+
+
+@pytest.fixture(scope="module")
+def layout():
+    return plate_layout(_TestObjectConfig())
+
+
+def _grid(layout, radius_px, seed, n=12, columns=4, blur=0.7, noise=0.0):
+    rng = np.random.default_rng(seed)
+    shape, plates = synthetic.grid_of_plates(layout, list(range(100, 100 + n)), radius_px / layout.disc_radius_m, columns, rng)
+    image = synthetic.synthetic_image(shape, layout, plates, blur_sigma_px=blur, noise_sigma=noise, rng=rng)
+    return image, plates, Intrinsics(C_PX, shape[1] / 2, shape[0] / 2)
+
+
+def _errors(result, plates):
+    truth = {p.marker_id: p.centre_px for p in plates}
+    return np.array([[d.u_px - truth[d.target_id][0], d.v_px - truth[d.target_id][1]] for d in result.detections])
+
+
+def test_marker_corner_order_matches_the_texture(layout):
+    # ArUco returns top-left, top-right, bottom-right, bottom-left of the printed marker (row 0 at +b)
+    image, plates, intr = _grid(layout, 22.0, 0, n=4)
+    res = detect.detect_image(image, layout, 600, intrinsics=intr)
+    assert sorted(d.target_id for d in res.detections) == [100, 101, 102, 103]
+
+
+@pytest.mark.parametrize("radius_px, blur", [(22.0, 0.0), (22.0, 0.7), (60.0, 1.2)])
+def test_noise_free_centres_are_unbiased(layout, radius_px, blur):
+    image, plates, intr = _grid(layout, radius_px, 1, blur=blur)
+    res = detect.detect_image(image, layout, 600, intrinsics=intr)
+    assert len(res.detections) == len(plates), [r.reason for r in res.rejections]
+    err = _errors(res, plates)
+    # done-when: |mean| <= 0.01 px and RMS <= 0.02 px per axis (measured ~0.001 and ~0.003)
+    assert np.abs(err.mean(axis=0)).max() <= 0.01
+    assert np.sqrt((err**2).mean(axis=0)).max() <= 0.02
+
+
+def test_noisy_centres_reach_the_cramer_rao_bound_and_the_covariance_is_honest(layout):
+    sigma_n, blur, rho = 0.03, 0.7, 22.0
+    errs, sig = [], []
+    for seed in range(3):
+        image, plates, intr = _grid(layout, rho, 10 + seed, blur=blur, noise=sigma_n)
+        res = detect.detect_image(image, layout, 600, intrinsics=intr)
+        assert len(res.detections) == len(plates)
+        errs.append(_errors(res, plates))
+        sig += [np.sqrt(np.diag(d.cov_px2)) for d in res.detections]
+    err = np.concatenate(errs)
+    crlb = detect.crlb_closed_form_px(rho, 1.0, sigma_n, blur)
+    rms = np.sqrt((err**2).mean(axis=0))
+    # 72 samples per axis: the RMS has ~8 % relative standard error; 1.5x is the done-when line
+    assert rms.max() <= 1.5 * crlb, (rms, crlb)
+    # the fit's own sigma agrees with the bound to 15 % (it is the same Fisher information)
+    assert np.mean(sig) == pytest.approx(crlb, rel=0.15)
+
+
+def test_closed_form_crlb_agrees_with_the_numeric_one_from_the_rendering_model(layout):
+    var = lambda mu: np.full_like(np.asarray(mu, dtype=float), 0.02**2)  # noqa: E731
+    for rho, blur in ((22.0, 0.0), (22.0, 0.7), (40.0, 1.5)):
+        closed = detect.crlb_closed_form_px(rho, 1.0, 0.02, blur)
+        assert detect.crlb_disc_px(rho, 0.0, 1.0, blur, var) == pytest.approx(closed, rel=1e-3)
+        # the Gaussian line-spread approximation of box (x) blur: within 5 % (measured 1-4 %)
+        assert detect.crlb_numeric_px(layout, rho, blur, var) == pytest.approx(closed, rel=0.05)
+
+
+@pytest.mark.parametrize("axis", ["vertical", "horizontal"])
+@pytest.mark.parametrize("tilt_deg", [40.0, -25.0])
+def test_eccentricity_of_a_tilted_target_is_corrected(layout, axis, tilt_deg):
+    rho, c_px = 150.0, 3000.0
+    shape = (int(rho * 3 + 60), int(rho * 7 + 60))
+    centre = (rho * 1.5 + 20.3, shape[0] / 2 + 0.37)
+    plate = synthetic.PlateInstance(7, synthetic.tilted(centre, rho / layout.disc_radius_m, c_px, tilt_deg, axis))
+    image = synthetic.synthetic_image(shape, layout, [plate], blur_sigma_px=0.7)
+    intr = Intrinsics(c_px, centre[0], centre[1])
+    before = detect.detect_image(image, layout, 600, intrinsics=intr, eccentricity="none").detections[0]
+    after = detect.detect_image(image, layout, 600, intrinsics=intr).detections[0]
+    e_before = np.hypot(before.u_px - plate.centre_px[0], before.v_px - plate.centre_px[1])
+    e_after = np.hypot(after.u_px - plate.centre_px[0], after.v_px - plate.centre_px[1])
+    predicted = rho**2 * abs(math.sin(math.radians(2 * tilt_deg))) / (2 * c_px)  # DESIGN.md's approximation
+    assert e_before == pytest.approx(predicted, rel=0.1)  # 3.7 px at 40°, 2.9 px at 25°
+    assert e_after <= 0.01
+
+
+def test_fronto_parallel_target_gets_no_correction(layout):
+    image, plates, intr = _grid(layout, 40.0, 3, noise=0.02)
+    res = detect.detect_image(image, layout, 600, intrinsics=intr)
+    ecc = np.array([[d.quality["ecc_u_px"], d.quality["ecc_v_px"]] for d in res.detections])
+    assert np.abs(ecc).max() <= 0.005  # an insignificant ellipticity is not turned into a tilt
+
+
+def test_occluded_partial_and_foreign_targets_are_rejected_with_reasons(layout):
+    rho = 22.0  # the smallest targets of the paper config (module 6.6 px)
+    k = rho / layout.disc_radius_m
+    d = 2 * layout.disc_radius_m
+    shape = (200, 700)
+    plates = [
+        synthetic.PlateInstance(5, synthetic.fronto_parallel((80.2, 50.4), k)),  # clean
+        synthetic.PlateInstance(6, synthetic.fronto_parallel((330.6, 50.3), k)),  # occluded below
+        # a nearer plate whose backing covers the left part of id 6's disc (drawn after: on top)
+        synthetic.PlateInstance(8, synthetic.fronto_parallel((330.6 - 2.4 * d * k, 50.3 + 0.55 * d * k), k)),
+        synthetic.PlateInstance(9, synthetic.fronto_parallel((6.0, 150.0), k)),  # disc cut by the image edge
+        synthetic.PlateInstance(700, synthetic.fronto_parallel((500.0, 150.0), k)),  # not a test-object id
+    ]
+    image = synthetic.synthetic_image(shape, layout, plates, blur_sigma_px=0.7, noise_sigma=0.01)
+    res = detect.detect_image(image, layout, 600)
+    ids = {d.target_id for d in res.detections}
+    reasons = {r.target_id: r.reason for r in res.rejections}
+    assert 5 in ids and 6 not in ids and 9 not in ids and 700 not in ids
+    assert "residual" in reasons[6] or "contrast" in reasons[6] or "radius" in reasons[6]
+    assert "outside" in reasons[700]
+    if 9 in reasons:  # its marker may be decoded (then the disc window is refused) or not found at all
+        assert "inside the image" in reasons[9]
+
+
+def test_duplicate_ids_are_ambiguous(layout):
+    k = 25.0 / layout.disc_radius_m
+    plates = [synthetic.PlateInstance(3, synthetic.fronto_parallel((100.0, 70.0), k)),
+              synthetic.PlateInstance(3, synthetic.fronto_parallel((430.0, 70.0), k))]  # fmt: skip
+    image = synthetic.synthetic_image((150, 650), layout, plates, blur_sigma_px=0.7)
+    res = detect.detect_image(image, layout, 600)
+    assert res.detections == []
+    assert all("ambiguous" in r.reason for r in res.rejections) and len(res.rejections) == 2
+
+
+def test_empty_image_gives_no_detection(layout):
+    res = detect.detect_image(np.zeros((300, 400), np.float32), layout, 600)
+    assert res.detections == [] and res.rejections == []
+
+
+def test_scaled_exposure_and_8_bit_images_measure_alike(layout, tmp_path):
+    import cv2
+
+    image, plates, intr = _grid(layout, 30.0, 4, n=4)
+    for name, data in (("dim.tif", (image * 0.2 * 65535).astype(np.uint16)), ("img.png", (image * 255).round().astype(np.uint8))):
+        cv2.imwrite(str(tmp_path / name), data)
+        loaded = detect.load_image(tmp_path / name)
+        res = detect.detect_image(loaded, layout, 600, intrinsics=intr)
+        assert len(res.detections) == 4
+        assert np.abs(_errors(res, plates)).max() <= 0.02  # 8-bit quantisation costs < 0.02 px
+
+
+def test_exr_round_trip(layout, tmp_path):
+    import OpenEXR
+
+    image, plates, intr = _grid(layout, 22.0, 5, n=4)
+    path = tmp_path / "image.exr"
+    with OpenEXR.File({"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}, {"Y": image}) as f:
+        f.write(str(path))
+    assert np.array_equal(detect.load_image(path), image)
+
+
+def test_bad_files_fail_with_a_clear_message(tmp_path):
+    with pytest.raises(DetectError, match="found nothing there"):
+        detect.load_image(tmp_path / "missing.exr")
+    (tmp_path / "empty.png").write_bytes(b"")
+    with pytest.raises(DetectError, match="empty file"):
+        detect.load_image(tmp_path / "empty.png")
+    (tmp_path / "corrupt.exr").write_bytes(b"\x76\x2f\x31\x01" + b"garbage" * 10)
+    with pytest.raises(DetectError, match="readable OpenEXR"):
+        detect.load_image(tmp_path / "corrupt.exr")
+    (tmp_path / "corrupt.png").write_bytes(b"\x89PNG\r\n\x1a\n" + b"garbage" * 10)
+    with pytest.raises(DetectError, match="cannot decode"):
+        detect.load_image(tmp_path / "corrupt.png")
+    (tmp_path / "notes.txt").write_text("hello")
+    with pytest.raises(DetectError, match="expected an image with suffix"):
+        detect.load_image(tmp_path / "notes.txt")
+
+
+def test_wrong_array_shape_is_refused(layout):
+    with pytest.raises(DetectError, match=r"expected a single-channel \(H, W\) array"):
+        detect.detect_image(np.zeros((10, 10, 3)), layout, 600)
+
+
+def test_circle_normals_match_a_known_pose():
+    k = Intrinsics(3000.0, 200.0, 400.0)
+    h = k.k @ np.column_stack([[np.cos(0.5), 0, np.sin(0.5)], [0, -1, 0], [0.3, -0.1, 5.0]])
+    normals = detect.circle_normals(detect.circle_image_conic(h, 0.1), k)
+    n_true = np.cross(h[:, 0] @ np.linalg.inv(k.k).T, h[:, 1] @ np.linalg.inv(k.k).T)
+    n_true /= np.linalg.norm(n_true)
+    assert np.abs(normals @ n_true).max() == pytest.approx(1.0, abs=1e-9)
