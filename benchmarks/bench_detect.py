@@ -1,0 +1,159 @@
+"""Detection accuracy against the physical limit, and throughput.
+
+    python benchmarks/bench_detect.py [--run RUN_DIR --config CONFIG] [--seeds 4] [--quick]
+
+Part 1 (always, analytic images from pipeline/synthetic.py, known centres): for target radii spanning the
+paper config (22 px at 45 m with the P-31 to ~100 px), noise-free |mean| and RMS error per axis (done-when:
+<= 0.01 and <= 0.02 px), and with sensor noise the RMS error over the Cramér–Rao bound (done-when: <= 1.5).
+The noise is the config's render.sensor when it has noise, else a stand-in sensor (20,000 e- full well,
+10 e- read noise, 12 bits, blur 0.7 px) stated in the output. A tilted-plate line shows the eccentricity before
+and after correction.
+Part 2 (with --run): the detect stage on a run folder of renders (e.g. the 40 exposures of
+configs/paper_table1.yaml) and its done-when figures from detect_summary.csv.
+Throughput: megapixels per second of `detect_image` (load excluded) on the analytic images and, with --run,
+on the renders.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import math
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(REPO))
+
+from pipeline import detect, synthetic  # noqa: E402
+from pipeline.config import TestObjectConfig, load_config  # noqa: E402
+from pipeline.targets import plate_layout  # noqa: E402
+
+C_PX = 10_000.0
+STAND_IN = {"blur_sigma_px": 0.7, "full_well_e": 20_000.0, "read_noise_e": 10.0, "bits": 12}
+
+
+def grid(layout, radius_px, seed, blur, noise_fn, n=16):
+    rng = np.random.default_rng(seed)
+    shape, plates = synthetic.grid_of_plates(layout, list(range(n)), radius_px / layout.disc_radius_m, 4, rng)
+    image = synthetic.synthetic_image(shape, layout, plates, blur_sigma_px=blur).astype(np.float64)
+    if noise_fn is not None:
+        image = noise_fn(image, rng)
+    return image.astype(np.float32), plates, detect.Intrinsics(C_PX, shape[1] / 2, shape[0] / 2)
+
+
+def errors(res, plates):
+    truth = {p.marker_id: p.centre_px for p in plates}
+    return np.array([[d.u_px - truth[d.target_id][0], d.v_px - truth[d.target_id][1]] for d in res.detections])
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--run", default=None, help="run folder with renders (runs the detect stage on it)")
+    ap.add_argument("--config", default=str(REPO / "configs" / "paper_table1.yaml"))
+    ap.add_argument("--seeds", type=int, default=4, help="analytic images per radius (16 targets each)")
+    ap.add_argument("--quick", action="store_true", help="two radii, two seeds")
+    args = ap.parse_args()
+
+    config = load_config(args.config)
+    layout = plate_layout(config.test_object if config else TestObjectConfig())
+    blur, variance = detect.sensor_of(config)
+    sensor = getattr(getattr(config, "render", None), "sensor", None)
+    if variance is None:
+        s = STAND_IN
+        blur = s["blur_sigma_px"]
+        variance = lambda mu: detect.sensor_variance(mu, s["full_well_e"], s["read_noise_e"], s["bits"])  # noqa: E731
+        source = f"stand-in sensor {s} (the config has no sensor noise)"
+        fw, rn, bits = s["full_well_e"], s["read_noise_e"], s["bits"]
+    else:
+        source = f"config sensor {sensor}"
+        fw, rn, bits = sensor.full_well_e, sensor.read_noise_e, sensor.bits
+
+    def noise_fn(image, rng):
+        # the render stage's sensor model after blur: Poisson shot, Gaussian read noise, quantisation
+        out = image
+        if fw is not None:
+            out = (rng.poisson(np.clip(out, 0, None) * fw) + rng.normal(0.0, rn, size=out.shape)) / fw
+        if bits is not None:
+            levels = 2.0**bits - 1
+            out = np.round(np.clip(out, 0, 1) * levels) / levels
+        return out
+
+    radii = (22.0, 60.0) if args.quick else (22.0, 40.0, 60.0, 100.0)
+    seeds = 2 if args.quick else args.seeds
+    print(f"# Analytic images (synthetic.py, pixel-area integrated), {seeds} x 16 targets per line; {source}")
+    print("radius_px | noise-free mean u, v px | RMS u, v px || noisy RMS u, v px | CRLB px | RMS/CRLB | fit sigma px | MP/s")
+    mpix, secs = 0.0, 0.0
+    for rho in radii:
+        e0, e1, sig = [], [], []
+        for seed in range(seeds):
+            img, plates, intr = grid(layout, rho, seed, blur, None)
+            t = time.perf_counter()
+            res = detect.detect_image(img, layout, 1000, intrinsics=intr)
+            secs += time.perf_counter() - t
+            mpix += img.size / 1e6
+            e0.append(errors(res, plates))
+            img, plates, intr = grid(layout, rho, 100 + seed, blur, noise_fn)
+            res = detect.detect_image(img, layout, 1000, intrinsics=intr)
+            e1.append(errors(res, plates))
+            sig += [math.sqrt(np.trace(d.cov_px2) / 2) for d in res.detections]
+        e0, e1 = np.concatenate(e0), np.concatenate(e1)
+        crlb = detect.crlb_disc_px(rho, 0.0, 1.0, blur, variance)
+        rms1 = np.sqrt((e1**2).mean(axis=0))
+        print(
+            f"{rho:9.0f} | {e0[:, 0].mean():+.4f}, {e0[:, 1].mean():+.4f} | {np.sqrt((e0[:, 0] ** 2).mean()):.4f}, "
+            f"{np.sqrt((e0[:, 1] ** 2).mean()):.4f} || {rms1[0]:.4f}, {rms1[1]:.4f} | {crlb:.4f} | "
+            f"{math.sqrt((rms1**2).mean()) / crlb:.2f} | {np.sqrt(np.mean(np.square(sig))):.4f} | "
+            f"{img.size / 1e6 / max(secs / (seeds * (radii.index(rho) + 1)), 1e-9):.1f}"
+        )
+    var1 = lambda mu: np.full_like(np.asarray(mu, float), 0.02**2)  # noqa: E731
+    print("\n# Cramér–Rao bound, closed form vs numeric from the rendering model (sigma_n 0.02, contrast 1)")
+    for rho, b in ((22.0, 0.0), (22.0, 0.7), (60.0, 0.7), (40.0, 1.5)):
+        cf = detect.crlb_closed_form_px(rho, 1.0, 0.02, b)
+        nu = detect.crlb_numeric_px(layout, rho, b, var1)
+        print(f"radius {rho:.0f} px, blur {b} px: closed {cf:.5f}, numeric {nu:.5f} px ({100 * (cf / nu - 1):+.1f} %)")
+
+    print("\n# Eccentricity of a tilted plate (radius 150 px, c 3000 px, blur 0.7), error |detected - true| px")
+    for tilt in (10.0, 25.0, 40.0):
+        shape = (510, 1110)
+        ctr = (245.3, 255.37)
+        plate = synthetic.PlateInstance(7, synthetic.tilted(ctr, 150 / layout.disc_radius_m, 3000.0, tilt, "vertical"))
+        img = synthetic.synthetic_image(shape, layout, [plate], blur_sigma_px=0.7)
+        intr = detect.Intrinsics(3000.0, *ctr)
+        out = []
+        for mode in ("none", "homography", "pose"):
+            d = detect.detect_image(img, layout, 600, intrinsics=intr, eccentricity=mode).detections[0]
+            out.append(f"{mode} {math.hypot(d.u_px - plate.centre_px[0], d.v_px - plate.centre_px[1]):.4f}")
+        print(f"tilt {tilt:4.0f} deg: " + ", ".join(out))
+    print(f"\nthroughput on analytic images: {mpix / secs:.1f} MP/s (detect_image, noise-free images)")
+
+    if args.run:
+        run = Path(args.run)
+        t = time.perf_counter()
+        detect.main(args.config, run, show_progress=True)
+        wall = time.perf_counter() - t
+        with (run / "detect_summary.csv").open() as fh:
+            rows = list(csv.DictReader(fh))
+        ok = [r for r in rows if not r["error"] and r.get("n_visible")]
+        print(f"\n# Detect stage on {run}: {len(ok)} of {len(rows)} exposures measured, {wall:.1f} s")
+        for r in rows:
+            if r["error"]:
+                print(f"  {r['case']}/{r['exposure']}: {r['error']}")
+        if ok:
+            vis = sum(int(r["n_visible"]) for r in ok)
+            found = sum(int(r["n_found"]) for r in ok)
+            print(f"found / visible: {found} / {vis} = {100 * found / vis:.2f} % (done-when >= 99 %)")
+            print(f"misidentified: {sum(int(r['n_misidentified']) for r in ok)}, false: {sum(int(r['n_false']) for r in ok)} (done-when 0, 0)")
+            f = lambda k: [float(r[k]) for r in ok if r.get(k)]  # noqa: E731
+            print(f"worst |mean| per axis: {max(map(abs, f('mean_u_px') + f('mean_v_px'))):.4f} px; worst RMS: {max(f('rms_u_px') + f('rms_v_px')):.4f} px")
+            if f("rms_over_crlb"):
+                print(f"RMS / CRLB: worst {max(f('rms_over_crlb')):.2f}, median {np.median(f('rms_over_crlb')):.2f} (done-when <= 1.5)")
+            mps = sum(float(r["megapixels_per_s"]) for r in ok) / len(ok)
+            print(f"throughput on renders: {mps:.1f} MP/s mean (load + detect)")
+
+
+if __name__ == "__main__":
+    main()
