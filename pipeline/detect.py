@@ -314,11 +314,10 @@ def projected_circle_centre(conic: np.ndarray, image_from_plate: np.ndarray) -> 
 # ------------------------------------------------------------------------------------------------ disc fit
 
 
-def edge_distance_px(params: np.ndarray, u: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Signed distance (N,) in px of pixels to the ellipse (negative inside), to second order, and the
-    normalised polar angle (N,). params = (cu, cv, m11, m12, m22, ...): ellipse {c + M n : |n| = 1}.
-
-    With y = M^-1 (x - c) and s = |y|, d = (s - 1) / |grad_x s|: exact for a circle (d = r - rho)."""
+def _edge_geometry(params: np.ndarray, u: np.ndarray, v: np.ndarray):
+    """Signed distance d (N,) px to the ellipse {c + M n : |n| = 1} (negative inside), polar angle (N,) of
+    the normalised coordinate, and the |components| (N,), (N,) of the unit edge normal. With y = M^-1 (x - c),
+    s = |y|: d = (s - 1) / |grad_x s|, second order in d/rho and exact for a circle (d = r - rho)."""
     cu, cv, m11, m12, m22 = params[:5]
     det = m11 * m22 - m12 * m12
     n11, n12, n22 = m22 / det, -m12 / det, m11 / det
@@ -326,15 +325,43 @@ def edge_distance_px(params: np.ndarray, u: np.ndarray, v: np.ndarray) -> tuple[
     y1, y2 = n11 * du + n12 * dv, n12 * du + n22 * dv
     s = np.sqrt(y1 * y1 + y2 * y2) + 1e-12
     g1, g2 = (n11 * y1 + n12 * y2) / s, (n12 * y1 + n22 * y2) / s
-    return (s - 1.0) / np.sqrt(g1 * g1 + g2 * g2), np.arctan2(y2, y1)
+    g = np.sqrt(g1 * g1 + g2 * g2)
+    return (s - 1.0) / g, np.arctan2(y2, y1), np.abs(g1) / g, np.abs(g2) / g
+
+
+def edge_distance_px(params: np.ndarray, u: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Signed distance (N,) in px of pixels to the ellipse (negative inside) and the polar angle (N,).
+    params = (cu, cv, m11, m12, m22, ...)."""
+    d, ang, _, _ = _edge_geometry(params, u, v)
+    return d, ang
+
+
+def _g2(x: np.ndarray, sigma: float) -> np.ndarray:
+    """Second antiderivative in x of Phi(-x / sigma): ((x^2 + sigma^2) Phi(-z) - sigma x phi(z)) / 2."""
+    z = x / sigma
+    return 0.5 * ((x * x + sigma * sigma) * ndtr(-z) - sigma * x * np.exp(-0.5 * z * z) / math.sqrt(2 * math.pi))
+
+
+def pixel_edge_profile(d: np.ndarray, nx: np.ndarray, ny: np.ndarray, sigma: float) -> np.ndarray:
+    """Fraction (N,) of a unit pixel, blurred by a Gaussian of `sigma` px, that lies inside a straight edge at
+    signed distance d from the pixel centre with unit normal (nx, ny): exact pixel-area integral of the
+    blurred step. The square's projection on the normal is the sum of two uniforms of widths |nx| and |ny|,
+    so the result is a second divided difference of `_g2`. Why exact and not Phi(-d / w): the Gaussian
+    stand-in for box ⊗ blur depends on the edge's angle to the pixel grid and left a 0.002 px centre error."""
+    a = np.maximum(nx, 1e-4)
+    b = np.maximum(ny, 1e-4)
+    ha, hb = 0.5 * a, 0.5 * b
+    num = _g2(d + ha + hb, sigma) - _g2(d + ha - hb, sigma) - _g2(d - ha + hb, sigma) + _g2(d - ha - hb, sigma)
+    return num / (a * b)
 
 
 def disc_model(params: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
     """Pixel values (N,) of a disc of contrast `a` on background `b` whose edge is blurred by a Gaussian of
-    width `w` px (the pixel box and optical blur together, w^2 ≈ sigma_b^2 + 1/12). params (8,) =
-    (cu, cv, m11, m12, m22, b, a, w)."""
-    d, _ = edge_distance_px(params, u, v)
-    return params[5] + params[6] * ndtr(-d / params[7])
+    sigma `w` px and integrated over each pixel's area (straight-edge approximation of the curved rim, error
+    of order 1 / (24 rho) in the radius, none in the centre). params (8,) = (cu, cv, m11, m12, m22, b, a, w)."""
+    d, _, nx, ny = _edge_geometry(params, u, v)
+    sigma = math.sqrt(params[7] * params[7] + 1e-6)
+    return params[5] + params[6] * pixel_edge_profile(d, nx, ny, sigma)
 
 
 @dataclass(frozen=True)
@@ -400,7 +427,7 @@ def fit_disc(
     Returns None when the pixel window leaves the image."""
     from scipy.optimize import least_squares
 
-    params = np.array([centre0[0], centre0[1], m0[0, 0], m0[0, 1], m0[1, 1], background0, contrast0, 0.7])
+    params = np.array([centre0[0], centre0[1], m0[0, 0], m0[0, 1], m0[1, 1], background0, contrast0, 0.5])
     band = settings.annulus_px
     for _attempt in range(2):
         outer = min(band, outer_limit_px)

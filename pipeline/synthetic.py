@@ -135,11 +135,22 @@ def draw_plate(
     edge = binary_dilation(edge, iterations=1).ravel()
     a_b = np.column_stack([us, vs, np.ones_like(us)]) @ plate_from_image.T
     a_m, b_m = a_b[:, 0] / a_b[:, 2], a_b[:, 1] / a_b[:, 2]
-    # the disc edge carries the measurement and gets the fine grid; marker edges only need to be decoded
-    near_disc = np.hypot(a_m, b_m) < layout.disc_radius_m + 0.5 * (layout.marker_centre_m[0] - 2 * layout.disc_radius_m)
-    for sel, n in ((edge & near_disc, fine), (edge & ~near_disc, min(fine, 8))):
-        if sel.any():
-            means[sel] = _pixel_means(plate_from_image, layout, texture, us[sel], vs[sel], n)
+    # the disc edge carries the measurement and gets the fine grid. Which pixels it crosses is decided by
+    # geometry, not by the coarse samples: a rim that clips a pixel in a thin sliver between two sample rows
+    # leaves every coarse sample equal (that missed 0.08-px slivers and cost 0.003 px in the centre)
+    corner_r = []
+    for du, dv in ((-0.5, -0.5), (0.5, -0.5), (0.5, 0.5), (-0.5, 0.5)):
+        c_ab = np.column_stack([us + du, vs + dv, np.ones_like(us)]) @ plate_from_image.T
+        corner_r.append(np.hypot(c_ab[:, 0] / c_ab[:, 2], c_ab[:, 1] / c_ab[:, 2]))
+    corner_r = np.array(corner_r)
+    half_diag = 0.5 * (corner_r.max(axis=0) - corner_r.min(axis=0)) + 1e-12  # pixel size in plate metres
+    rim = (corner_r.min(axis=0) - half_diag <= layout.disc_radius_m) & (corner_r.max(axis=0) >= layout.disc_radius_m)
+    rim |= np.abs(np.hypot(a_m, b_m) - layout.disc_radius_m) <= 2 * half_diag
+    if rim.any():
+        means[rim] = _pixel_means(plate_from_image, layout, texture, us[rim], vs[rim], fine)
+    sel = edge & ~rim
+    if sel.any():
+        means[sel] = _pixel_means(plate_from_image, layout, texture, us[sel], vs[sel], min(fine, 8))
     # the plate's backing rectangle replaces what was there (an occluding plate hides what lies behind it)
     inside = (
         (a_m >= layout.plate_min_m[0]) & (a_m <= layout.plate_max_m[0])
