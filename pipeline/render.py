@@ -1,0 +1,726 @@
+"""Render stage: photographs of the test object from every station, with exact truth (docs/render.md).
+
+Pure core (no files): `film_geometry`, `truth_table`, `apply_sensor`, `Renderer` (a Mitsuba scene per camera,
+re-aimed per exposure). Thin wrapper `main` writes cases/<case>/<exposure>/{image.exr, image.png, truth.csv,
+render.json} and skips exposures whose content hash is already on disk.
+
+Frames, once (tested in tests/test_render_geometry.py):
+- Object frame (paper): X along the base, Y depth towards the stations, Z up. With film x "right" this frame is
+  left-handed, so the Mitsuba world is `WORLD_FROM_OBJECT = diag(1, -1, 1)` (right-handed: x right, y away
+  from the stations, z up). A target with larger X appears further right, larger Z further up.
+- Camera (geometry.py): x_c along film x, y_c back towards the camera, z_c up; x = -c x_c / y_c, z = -c z_c / y_c.
+  Mitsuba's camera looks along local +z with local +x to the image *left* and +y up, so
+  mitsuba_to_world = WORLD_FROM_OBJECT @ [-r_x, r_z, -r_y] (columns), r_* the rows of cam_from_object.
+- Pixels: OpenCV, centres at integers, u right, v down. Mitsuba pixel i covers [i, i+1): opencv = mitsuba - 0.5.
+  u = cx + x_mm / pitch_mm, v = cy - z_mm / pitch_mm, cx = (W - 1) / 2 + ppx_mm / pitch_mm,
+  cy = (H - 1) / 2 - ppz_mm / pitch_mm; the image spans the covered area (default: the format) centred on the
+  format centre, (ppx, ppz) = camera.principal_point_mm is the principal point's offset from that centre.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .config import CameraConfig, Config, RenderConfig, SensorConfig
+from .errors import ConfigError, PipelineError
+from .geometry import Exposure, TestObject, build_test_object, case_exposures, in_format, project_film_mm
+from .targets import SCENE_FILE, PlateLayout, marker_atlas, occlusion, plate_layout, scene_description
+
+WORLD_FROM_OBJECT = np.diag([1.0, -1.0, 1.0])
+MITSUBA_TO_OPENCV_PX = -0.5  # add to a Mitsuba continuous pixel coordinate to get the OpenCV one
+TRUTH_COLUMNS = (
+    "target_id", "plane", "X_m", "Y_m", "Z_m", "u_px", "v_px", "visible",
+    "in_format", "in_image", "disc_occluded", "marker_occluded", "depth_m",
+)  # fmt: skip
+# Far enough for any sweep in metres; Mitsuba's default 1e4 is fine too, but say it (a mm scene would clip).
+NEAR_CLIP_M, FAR_CLIP_M = 0.01, 1.0e4
+
+
+# Samples traced per JIT kernel launch: bounds memory (~40 B per sample) and paces the progress bar.
+CHUNK_SAMPLES = 1 << 23
+# Samples per pixel traced inside one kernel (unrolled); more are summed over several kernels.
+UNROLL = 8
+
+
+def _pcg(v):
+    """PCG-RXS-M-XS 32-bit hash on Dr.Jit UInt32 arrays (wraps modulo 2^32)."""
+    state = v * 747796405 + 2891336453
+    word = ((state >> ((state >> 28) + 4)) ^ state) * 277803737
+    return (word >> 22) ^ word
+
+
+def _bit_reverse(i: int, bits: int) -> int:
+    return int(f"{i:0{bits}b}"[::-1], 2) if bits else 0
+
+
+class RenderError(PipelineError):
+    """A render that cannot be done as asked."""
+
+
+# ----------------------------------------------------------------------------------------------- geometry
+
+
+@dataclass(frozen=True)
+class FilmGeometry:
+    """The sampled image of an exposure. width_px, height_px: pixels; pitch_mm: square pixels;
+    (cx_px, cy_px): principal point in OpenCV pixels."""
+
+    width_px: int
+    height_px: int
+    pitch_mm: float
+    cx_px: float
+    cy_px: float
+
+    def pixel_from_film(self, film_mm: np.ndarray) -> np.ndarray:
+        """(N, 2) film (x_mm, z_mm) -> (N, 2) OpenCV (u_px, v_px)."""
+        film_mm = np.asarray(film_mm, dtype=float)
+        return np.column_stack([self.cx_px + film_mm[:, 0] / self.pitch_mm, self.cy_px - film_mm[:, 1] / self.pitch_mm])
+
+    def film_from_pixel(self, uv_px: np.ndarray) -> np.ndarray:
+        """(N, 2) OpenCV (u_px, v_px) -> (N, 2) film (x_mm, z_mm)."""
+        uv_px = np.asarray(uv_px, dtype=float)
+        return np.column_stack([(uv_px[:, 0] - self.cx_px) * self.pitch_mm, (self.cy_px - uv_px[:, 1]) * self.pitch_mm])
+
+
+def film_geometry(camera: CameraConfig, coverage_mm: tuple[float, float] | None = None) -> FilmGeometry:
+    """The image of `camera` spanning `coverage_mm` (default: its format), centred on the format centre."""
+    w_mm, h_mm = coverage_mm if coverage_mm is not None else camera.format_mm
+    pitch_mm = camera.pixel_pitch_um * 1e-3
+    w_px, h_px = int(round(w_mm / pitch_mm)), int(round(h_mm / pitch_mm))
+    if min(w_px, h_px) < 1:
+        raise ConfigError(
+            f"camera {camera.name}: expected an image of at least 1 x 1 pixel, found {w_mm} x {h_mm} mm at "
+            f"{camera.pixel_pitch_um} um; fix: use a smaller pixel_pitch_um"
+        )
+    ppx, ppz = camera.principal_point_mm
+    return FilmGeometry(w_px, h_px, pitch_mm, (w_px - 1) / 2 + ppx / pitch_mm, (h_px - 1) / 2 - ppz / pitch_mm)
+
+
+def mitsuba_to_world(cam_from_object: np.ndarray) -> np.ndarray:
+    """(3, 3) rotation from Mitsuba's camera frame (x left, y up, z forward) to the Mitsuba world."""
+    r = np.asarray(cam_from_object, dtype=float)
+    cols = np.column_stack([-r[0], r[2], -r[1]])  # left = -x_c, up = z_c, forward = -y_c, in object axes
+    m = WORLD_FROM_OBJECT @ cols
+    if not np.allclose(m.T @ m, np.eye(3), atol=1e-9) or np.linalg.det(m) < 0:
+        raise ConfigError(
+            f"station rotation: expected a proper rotation, found det {np.linalg.det(m):.6f}; fix: check rotation_deg"
+        )
+    return m
+
+
+def sensor_fields(camera: CameraConfig, film: FilmGeometry) -> dict:
+    """Mitsuba perspective-sensor fields for the pinhole camera (fov along x from the *sampled* width)."""
+    w_mm, h_mm = film.width_px * film.pitch_mm, film.height_px * film.pitch_mm
+    fov_deg = math.degrees(2 * math.atan(w_mm / 2 / camera.principal_distance_mm))
+    # Mitsuba: a positive offset moves the principal point left (x) / up (y), in fractions of the film size.
+    ppx_mm = (film.cx_px - (film.width_px - 1) / 2) * film.pitch_mm
+    ppz_mm = ((film.height_px - 1) / 2 - film.cy_px) * film.pitch_mm
+    return {
+        "fov": fov_deg,
+        "fov_axis": "x",
+        "principal_point_offset_x": -ppx_mm / w_mm,
+        "principal_point_offset_y": ppz_mm / h_mm,
+        "near_clip": NEAR_CLIP_M,
+        "far_clip": FAR_CLIP_M,
+    }
+
+
+def check_camera(camera: CameraConfig) -> None:
+    d = camera.distortion
+    if any(v != 0 for v in (d.k1, d.k2, d.k3, d.p1, d.p2)):
+        raise ConfigError(
+            f"cameras.{camera.name}.distortion: expected all zero for rendering, found {d.model_dump()}; "
+            "the render stage's pinhole sensor has no lens distortion yet (docs/render.md, 'Not done'); "
+            "fix: set the coefficients to 0 for renders"
+        )
+
+
+# ------------------------------------------------------------------------------------------------- truth
+
+
+def _disc_rim_m(layout: PlateLayout, n: int = 64) -> np.ndarray:
+    t = np.linspace(0, 2 * np.pi, n, endpoint=False)
+    return layout.disc_radius_m * np.column_stack([np.cos(t), np.sin(t)])
+
+
+def _footprint_ab_m(layout: PlateLayout) -> np.ndarray:
+    """(K, 2) plate-frame points (a along X, b along Z) that must be in the image for a target to count."""
+    lo, hi = layout.quiet_min_m, layout.quiet_max_m
+    marker = np.array([[lo[0], lo[1]], [hi[0], lo[1]], [hi[0], hi[1]], [lo[0], hi[1]]])
+    return np.vstack([_disc_rim_m(layout), marker])
+
+
+def _plate_points_m(points_m: np.ndarray, ab_m: np.ndarray, dy_m: float = 0.0) -> np.ndarray:
+    """(N, K, 3) object points of plate offsets ab_m (K, 2) around each target (N, 3)."""
+    out = np.repeat(points_m[:, None, :], len(ab_m), axis=1).copy()
+    out[:, :, 0] += ab_m[None, :, 0]
+    out[:, :, 2] += ab_m[None, :, 1]
+    out[:, :, 1] += dy_m
+    return out
+
+
+def project_px(exposure: Exposure, film: FilmGeometry, points_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(N, 3) object points -> (N, 2) OpenCV pixels and (N,) depth in metres (positive in front)."""
+    film_mm, depth_m = project_film_mm(exposure, points_m)
+    return film.pixel_from_film(film_mm), depth_m
+
+
+def truth_table(obj: TestObject, exposure: Exposure, film: FilmGeometry, layout: PlateLayout) -> dict[str, np.ndarray]:
+    """Per target (N,) columns of truth.csv (TRUTH_COLUMNS).
+
+    u_px, v_px: the pinhole projection of the target point (the disc centre), OpenCV convention.
+    in_image: the whole disc and marker quiet zone project inside the image, in front of the camera.
+    disc_occluded / marker_occluded: a nearer plate hides some of it (exact, `targets.occlusion`).
+    visible = in_image and neither occluded: the targets a detector must find and identify.
+    in_format: the paper's coverage test (geometry.in_format) on the target point alone.
+    """
+    uv, depth = project_px(exposure, film, obj.points_m)
+    film_mm, _ = project_film_mm(exposure, obj.points_m)
+    fp = _plate_points_m(obj.points_m, _footprint_ab_m(layout))
+    fuv, fdepth = project_px(exposure, film, fp.reshape(-1, 3))
+    fuv = fuv.reshape(len(obj.points_m), -1, 2)
+    fdepth = fdepth.reshape(len(obj.points_m), -1)
+    with np.errstate(invalid="ignore"):
+        inside = (
+            (fuv[..., 0] >= 0) & (fuv[..., 0] <= film.width_px - 1)
+            & (fuv[..., 1] >= 0) & (fuv[..., 1] <= film.height_px - 1) & (fdepth > 0)
+        )  # fmt: skip
+    in_image = inside.all(axis=1)
+    disc_occ, marker_occ = occlusion(exposure.position_m, obj.points_m, obj.plane, obj.planes_y_m, layout)
+    return {
+        "target_id": obj.target_id,
+        "plane": obj.plane + 1,  # planes numbered 1..P as in the paper
+        "X_m": obj.points_m[:, 0],
+        "Y_m": obj.points_m[:, 1],
+        "Z_m": obj.points_m[:, 2],
+        "u_px": uv[:, 0],
+        "v_px": uv[:, 1],
+        "visible": in_image & ~disc_occ & ~marker_occ,
+        "in_format": in_format(exposure, film_mm, depth),
+        "in_image": in_image,
+        "disc_occluded": disc_occ,
+        "marker_occluded": marker_occ,
+        "depth_m": depth,
+    }
+
+
+def roi_windows(
+    obj: TestObject, exposure: Exposure, film: FilmGeometry, layout: PlateLayout, margin_px: int
+) -> list[tuple[int, int, int, int, int]]:
+    """Film crop windows (x0, y0, width, height, target_id) in Mitsuba pixel indices, one per target whose
+    plate reaches into the image; each covers the whole backing plate plus `margin_px`, clipped to the image.
+    Overlapping windows are rendered as they are (the later one overwrites identical geometry)."""
+    lo, hi = layout.plate_min_m, layout.plate_max_m
+    corners = np.array([[lo[0], lo[1]], [hi[0], lo[1]], [hi[0], hi[1]], [lo[0], hi[1]]])
+    pts = _plate_points_m(obj.points_m, corners, dy_m=0.0)
+    uv, depth = project_px(exposure, film, pts.reshape(-1, 3))
+    uv = uv.reshape(len(obj.points_m), 4, 2)
+    depth = depth.reshape(len(obj.points_m), 4)
+    out = []
+    for k in range(len(obj.points_m)):
+        if not (depth[k] > 0).all():
+            continue
+        # Mitsuba pixel i covers [i, i+1) = OpenCV [i - 0.5, i + 0.5)
+        x0 = int(math.floor(uv[k, :, 0].min() + 0.5)) - margin_px
+        x1 = int(math.floor(uv[k, :, 0].max() + 0.5)) + margin_px + 1
+        y0 = int(math.floor(uv[k, :, 1].min() + 0.5)) - margin_px
+        y1 = int(math.floor(uv[k, :, 1].max() + 0.5)) + margin_px + 1
+        x0, y0 = max(x0, 0), max(y0, 0)
+        x1, y1 = min(x1, film.width_px), min(y1, film.height_px)
+        if x1 > x0 and y1 > y0:
+            out.append((x0, y0, x1 - x0, y1 - y0, int(obj.target_id[k])))
+    return out
+
+
+# ---------------------------------------------------------------------------------------------- sensor
+
+
+def apply_sensor(image: np.ndarray, sensor: SensorConfig, rng: np.random.Generator) -> np.ndarray:
+    """The sensor model on a linear image (H, W) float32 (radiance 1.0 = white), returning a new float32 image
+    in the same units: Gaussian blur (sigma px), Poisson shot noise on full_well_e electrons per unit radiance,
+    Gaussian read noise (electrons), quantisation to `bits` (value = DN / (2^bits - 1), clipped to [0, 1])."""
+    out = np.asarray(image, dtype=np.float64)
+    if sensor.blur_sigma_px > 0:
+        from scipy.ndimage import gaussian_filter
+
+        out = gaussian_filter(out, sensor.blur_sigma_px, mode="nearest", truncate=4.0)
+    if sensor.full_well_e is not None:
+        electrons = rng.poisson(np.clip(out, 0, None) * sensor.full_well_e).astype(np.float64)
+        if sensor.read_noise_e > 0:
+            electrons += rng.normal(0.0, sensor.read_noise_e, size=out.shape)
+        out = electrons / sensor.full_well_e
+    if sensor.bits is not None:
+        levels = float(2**sensor.bits - 1)
+        out = np.round(np.clip(out, 0.0, 1.0) * levels) / levels
+    return out.astype(np.float32)
+
+
+# ---------------------------------------------------------------------------------------------- renderer
+
+
+@dataclass
+class RenderResult:
+    """image: (H, W) float32 linear after the sensor model; truth: TRUTH_COLUMNS arrays; windows: ROI crops
+    (empty for full frame); seconds: time spent in mi.render; samples: camera samples traced."""
+
+    image: np.ndarray
+    truth: dict[str, np.ndarray]
+    windows: list[tuple[int, int, int, int, int]]
+    seconds_render: float
+    samples: int
+    extra: dict = field(default_factory=dict)
+
+
+class Renderer:
+    """One Mitsuba scene of the test object for a config, re-aimed and re-sized per exposure.
+
+    The 600 plates are three shapes plus one analytic disk per target: a black backing mesh, a marker mesh
+    whose emitter radiance is one atlas texture (nearest filter, one texel per module: sharp module edges at
+    any image scale, so there is no texel-density limit), and white emitting disks (exact circles).
+    """
+
+    def __init__(self, config: Config, variant: str | None = None, warn=None):
+        from . import variant as variant_mod
+
+        self.config = config
+        self.render_config: RenderConfig = config.render
+        self.mi, self.choice = variant_mod.set_variant(variant or config.render.variant, warn=warn)
+        self.description = scene_description()
+        self.obj = build_test_object(config.test_object)
+        self.layout = plate_layout(config.test_object, self.description)
+        self._shapes = self._build_shapes()
+        self._scenes: dict[tuple, tuple] = {}
+        self._sampler = self.mi.load_dict({"type": "independent"})
+
+    @property
+    def variant(self) -> str:
+        return self.choice.variant
+
+    # -- scene content, shared by every exposure
+    def _mesh(self, name: str, vertices_m: np.ndarray, faces: np.ndarray, uv: np.ndarray | None, props):
+        mi = self.mi
+        mesh = mi.Mesh(name, len(vertices_m), len(faces), props=props, has_vertex_normals=False,
+                       has_vertex_texcoords=uv is not None)  # fmt: skip
+        params = mi.traverse(mesh)
+        params["vertex_positions"] = mi.Float(np.ascontiguousarray(vertices_m, dtype=np.float32).ravel())
+        params["faces"] = mi.UInt32(np.ascontiguousarray(faces, dtype=np.uint32).ravel())
+        if uv is not None:
+            params["vertex_texcoords"] = mi.Float(np.ascontiguousarray(uv, dtype=np.float32).ravel())
+        params.update()
+        return mesh
+
+    def _quads(self, ab_min: np.ndarray, ab_max: np.ndarray, dy_m: float) -> tuple[np.ndarray, np.ndarray]:
+        """World vertices (4N, 3) and faces (2N, 3) of one rectangle per target, facing the stations (+Y)."""
+        p = self.obj.points_m
+        corners = np.array([[ab_min[0], ab_min[1]], [ab_max[0], ab_min[1]], [ab_max[0], ab_max[1]], [ab_min[0], ab_max[1]]])
+        v_obj = _plate_points_m(p, corners, dy_m).reshape(-1, 3)
+        v_world = v_obj @ WORLD_FROM_OBJECT.T
+        base = 4 * np.arange(len(p))[:, None]
+        # counter-clockwise seen from +Y object (-y world): the normal faces the stations
+        faces = np.concatenate([base + [0, 2, 1], base + [0, 3, 2]])
+        return v_world, faces
+
+    def _build_shapes(self) -> dict:
+        mi, lay, rad = self.mi, self.layout, self.description["radiance"]
+        black = mi.load_dict({"type": "diffuse", "reflectance": {"type": "rgb", "value": float(rad["black"])}})
+        shapes: dict = {}
+        # black backing plates (occluders; no emitter)
+        v, f = self._quads(lay.plate_min_m, lay.plate_max_m, -lay.backing_offset_m)
+        props = mi.Properties()
+        props["bsdf"] = black
+        shapes["backing"] = self._mesh("backing", v, f, None, props)
+        # markers: one atlas, nearest filter so that each module is a sharp square at every scale
+        atlas, cell = marker_atlas(lay, self.obj.target_id)
+        t = lay.texture_modules
+        h, w = atlas.shape
+        v, f = self._quads(lay.quiet_min_m, lay.quiet_max_m, 0.0)
+        u0, u1 = cell[:, 1] * t / w, (cell[:, 1] + 1) * t / w
+        # Mitsuba's bitmap row 0 is v = 0; the atlas is flipped below so that v = 1 is its top row
+        v_top, v_bot = 1 - cell[:, 0] * t / h, 1 - (cell[:, 0] + 1) * t / h
+        uv = np.stack([np.column_stack([u0, v_bot]), np.column_stack([u1, v_bot]),
+                       np.column_stack([u1, v_top]), np.column_stack([u0, v_top])], axis=1).reshape(-1, 2)  # fmt: skip
+        white, blk = float(rad["white"]), float(rad["black"])
+        texels = np.ascontiguousarray(np.flipud(blk + (white - blk) * atlas)[:, :, None], dtype=np.float32)
+        props = mi.Properties()
+        props["bsdf"] = black
+        props["emitter"] = mi.load_dict({"type": "area", "radiance": {
+            "type": "bitmap", "bitmap": mi.Bitmap(texels), "raw": True, "filter_type": "nearest", "wrap_mode": "clamp"}})  # fmt: skip
+        shapes["markers"] = self._mesh("markers", v, f, uv, props)
+        # discs: analytic, radius exact, centred on the target point, normal towards the stations
+        disk_from_local = np.column_stack([[1.0, 0, 0], [0, 0, 1.0], [0, -1.0, 0]]) * lay.disc_radius_m
+        for k, p in enumerate(self.obj.points_m):
+            m = np.eye(4)
+            m[:3, :3] = disk_from_local
+            m[:3, 3] = WORLD_FROM_OBJECT @ p
+            shapes[f"disc{k:04d}"] = {
+                "type": "disk", "to_world": mi.ScalarTransform4f(m.tolist()), "bsdf": black,
+                "emitter": {"type": "area", "radiance": {"type": "rgb", "value": white}},
+            }  # fmt: skip
+        return shapes
+
+    def scene(self, camera: CameraConfig, film: FilmGeometry):
+        """(scene, params) for a camera/film; cached, so exposures of the same camera reuse the scene."""
+        key = (camera.model_dump_json(), film)
+        if key not in self._scenes:
+            mi, rc = self.mi, self.render_config
+            rfilter = {"type": rc.rfilter}
+            # scalar fallback renders through mi.render: the nearest Mitsuba sampler
+            mi_sampler = {"net": "multijitter", "independent": "independent"}[rc.sampler]
+            sensor = {
+                "type": "perspective",
+                **sensor_fields(camera, film),
+                "to_world": mi.ScalarTransform4f(np.eye(4).tolist()),
+                "film": {"type": "hdrfilm", "width": film.width_px, "height": film.height_px,
+                         "pixel_format": "luminance", "component_format": "float32", "rfilter": rfilter},
+                "sampler": {"type": mi_sampler, "sample_count": rc.spp},
+            }  # fmt: skip
+            integ = dict(self.description["integrator"])
+            scene = mi.load_dict({"type": "scene", "integrator": integ, "sensor": sensor, **self._shapes})
+            self._scenes[key] = (scene, mi.traverse(scene))
+        return self._scenes[key]
+
+    def aim(self, exposure: Exposure, film: FilmGeometry):
+        """The scene of the exposure's camera with the sensor at its station. Returns (scene, params)."""
+        check_camera(exposure.camera)
+        scene, params = self.scene(exposure.camera, film)
+        m = np.eye(4)
+        m[:3, :3] = mitsuba_to_world(exposure.cam_from_object)
+        m[:3, 3] = WORLD_FROM_OBJECT @ exposure.position_m
+        params["sensor.to_world"] = self.mi.ScalarTransform4f(m.tolist())
+        params.update()
+        return scene, params
+
+    def _crop(self, params, x0: int, y0: int, w: int, h: int) -> None:
+        params["sensor.film.crop_offset"] = self.mi.ScalarPoint2u(x0, y0)
+        params["sensor.film.crop_size"] = self.mi.ScalarVector2u(w, h)
+        params.update()
+
+    def render_linear(self, exposure: Exposure, film: FilmGeometry, seed: int, windows=None, progress=None):
+        """(H, W) float32 linear radiance, before the sensor model; `windows` None = full frame.
+        Returns (image, seconds tracing, samples traced).
+
+        JIT variants (llvm, cuda) trace an explicit list of pixels (`trace_pixels`): the whole frame in
+        chunks, or only the pixels of the ROI windows, in one compiled kernel, and a pixel's samples depend
+        only on (seed, pixel), so ROI and full frame give bitwise-identical target pixels. The scalar
+        fallback uses mi.render with film crop windows (no JIT there, so no recompilation per window).
+        """
+        scene, params = self.aim(exposure, film)
+        if self.variant == "scalar_rgb":
+            return self._render_scalar(scene, params, film, seed, windows, progress)
+        if windows is None:
+            pixels = None
+        else:
+            mask = np.zeros((film.height_px, film.width_px), dtype=bool)
+            for x0, y0, w, h, _tid in windows:
+                mask[y0 : y0 + h, x0 : x0 + w] = True
+            pixels = np.flatnonzero(mask).astype(np.uint32)
+        image = np.zeros(film.height_px * film.width_px, dtype=np.float32)
+        n_pix = image.size if pixels is None else len(pixels)
+        chunk = max(1, CHUNK_SAMPLES // self.render_config.spp)
+        t_render = 0.0
+        for start in range(0, n_pix, chunk):
+            stop = min(start + chunk, n_pix)
+            idx = np.arange(start, stop, dtype=np.uint32) if pixels is None else pixels[start:stop]
+            t0 = time.perf_counter()
+            image[idx] = self.trace_pixels(scene, film, idx, seed)
+            t_render += time.perf_counter() - t0
+            if progress is not None:
+                progress(stop / n_pix)
+        return image.reshape(film.height_px, film.width_px), t_render, n_pix * self.render_config.spp
+
+    def trace_pixels(self, scene, film: FilmGeometry, pixel_index: np.ndarray, seed: int) -> np.ndarray:
+        """(n,) float32 box-filtered radiance of the pixels with flat indices `pixel_index` (n,) uint32
+        (index = row * width + column, Mitsuba pixel [col, col+1) x [row, row+1)).
+
+        Sample positions: `spp` (a power of two) per pixel on a jittered Hammersley set, digit-scrambled per
+        pixel (a (0, m, 2)-net: stratified along x, y and every elementary interval, so edge estimates converge
+        ~1/spp like multijitter), from a counter-based hash of (seed, pixel, sample): nothing depends on where
+        the pixel sits in the wavefront. One lane per pixel traces its samples in a fixed order (no atomics),
+        so the result is bitwise reproducible.
+        """
+        import drjit as dr
+
+        mi = self.mi
+        spp = self.render_config.spp
+        bits = spp.bit_length() - 1
+        u32, f32 = mi.UInt32, mi.Float
+        p = u32(pixel_index)
+        key = _pcg(p ^ _pcg(u32(seed)))
+        scr_x = _pcg(key ^ u32(0x68E31DA4)) & (spp - 1)
+        scr_y = _pcg(key ^ u32(0xB5297A4D)) & (spp - 1)
+        col = f32(p % film.width_px)
+        row = f32(p // film.width_px)
+        sensor = scene.sensor() if hasattr(scene, "sensor") else scene.sensors()[0]
+        to_unit = 1.0 / 16777216.0  # 24 random bits -> [0, 1)
+        total = np.zeros(len(pixel_index), dtype=np.float64)
+        for g0 in range(0, spp, UNROLL):
+            acc = f32(0.0)
+            for j in range(g0, min(g0 + UNROLL, spp)):
+                h1 = _pcg(key + j)
+                h2 = _pcg(h1 ^ u32(0x1B56C4E9))
+                jx, jy = f32(h1 >> 8) * to_unit, f32(h2 >> 8) * to_unit
+                if self.render_config.sampler == "net":
+                    fx = (col + (f32(scr_x ^ j) + jx) / spp) / film.width_px
+                    fy = (row + (f32(scr_y ^ _bit_reverse(j, bits)) + jy) / spp) / film.height_px
+                else:  # independent
+                    fx, fy = (col + jx) / film.width_px, (row + jy) / film.height_px
+                ray, weight = sensor.sample_ray(0.0, 0.5, mi.Point2f(fx, fy), mi.Point2f(0.5, 0.5))
+                # What the path integrator with max_depth 1 computes, without its unused machinery: the
+                # radiance of the first surface hit (only emitters are bright; nothing is lit).
+                si = scene.ray_intersect(ray)
+                acc += mi.luminance(si.emitter(scene).eval(si, si.is_valid()) * weight)
+            dr.eval(acc)
+            total += acc.numpy()
+        return (total / spp).astype(np.float32)
+
+    def _render_scalar(self, scene, params, film, seed, windows, progress):
+        mi, spp = self.mi, self.render_config.spp
+        full = (0, 0, film.width_px, film.height_px, -1)
+        boxes = [full] if windows is None else windows
+        image = np.zeros((film.height_px, film.width_px), dtype=np.float32)
+        t_render, samples = 0.0, 0
+        try:
+            for i, (x0, y0, w, h, _tid) in enumerate(boxes):
+                self._crop(params, x0, y0, w, h)
+                t0 = time.perf_counter()
+                win = np.array(mi.render(scene, seed=seed + i, spp=spp), dtype=np.float32)[:, :, 0]
+                t_render += time.perf_counter() - t0
+                image[y0 : y0 + h, x0 : x0 + w] = win
+                samples += w * h * spp
+                if progress is not None:
+                    progress((i + 1) / len(boxes))
+        finally:
+            self._crop(params, *full[:4])
+        return image, t_render, samples
+
+    def render(self, exposure: Exposure, seed_seq: np.random.SeedSequence, roi: bool | None = None, progress=None):
+        """Render one exposure: linear image, sensor model, truth. Deterministic for a seed and variant."""
+        rc = self.render_config
+        roi = rc.roi if roi is None else roi
+        film = film_geometry(exposure.camera, exposure.coverage_mm)
+        mitsuba_seed, noise_seed = seed_seq.spawn(2)
+        seed = int(mitsuba_seed.generate_state(1, dtype=np.uint32)[0] >> 1)  # < 2^31, leaves room for windows
+        windows = roi_windows(self.obj, exposure, film, self.layout, rc.roi_margin_px) if roi else None
+        image, seconds, samples = self.render_linear(exposure, film, seed, windows, progress)
+        if not rc.sensor.is_identity:
+            rng = np.random.default_rng(noise_seed)
+            if windows is None:
+                image = apply_sensor(image, rc.sensor, rng)
+            else:
+                # only rendered pixels carry signal and noise; the rest of an ROI image stays 0
+                for x0, y0, w, h, _ in windows:
+                    image[y0 : y0 + h, x0 : x0 + w] = apply_sensor(image[y0 : y0 + h, x0 : x0 + w], rc.sensor, rng)
+        truth = truth_table(self.obj, exposure, film, self.layout)
+        return RenderResult(image, truth, windows or [], seconds, samples, {"film": film, "seed": seed})
+
+
+def exposure_seed(config: Config, case_index: int, exposure_index: int) -> np.random.SeedSequence:
+    """The seed of one exposure: a child of render.seed keyed by its case and station position."""
+    return np.random.SeedSequence(config.render.seed, spawn_key=(case_index, exposure_index))
+
+
+def exposure_name(exposure_index: int) -> str:
+    return f"station{exposure_index + 1}"
+
+
+# ------------------------------------------------------------------------------------------------ hashing
+
+_SOURCES = ("render.py", "targets.py", "geometry.py")
+
+
+def content_hash(config: Config, case_index: int, exposure_index: int, variant: str, roi: bool) -> str:
+    """sha256 of everything that affects this exposure's pixels and truth: test object, camera, station,
+    coverage, render settings, seed key, scene description, the code that builds the scene, variant and
+    package versions."""
+    from importlib import metadata
+
+    case = config.cases[case_index]
+    here = Path(__file__).resolve().parent
+    versions = {}
+    for pkg in ("mitsuba", "drjit", "numpy", "scipy", "opencv-contrib-python-headless"):
+        try:
+            versions[pkg] = metadata.version(pkg)
+        except metadata.PackageNotFoundError:
+            versions[pkg] = None
+    payload = {
+        "test_object": config.test_object.model_dump(mode="json"),
+        "camera": config.camera(case.camera).model_dump(mode="json"),
+        "station": case.stations[exposure_index].model_dump(mode="json"),
+        "coverage_mm": case.coverage_mm,
+        "render": config.render.model_dump(mode="json") | {"roi": roi},
+        "seed_key": [config.render.seed, case_index, exposure_index],
+        "variant": variant,
+        "versions": versions,
+        "scene": hashlib.sha256(SCENE_FILE.read_bytes()).hexdigest(),
+        "code": {name: hashlib.sha256((here / name).read_bytes()).hexdigest() for name in _SOURCES},
+    }
+    return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()
+
+
+# ---------------------------------------------------------------------------------------------------- I/O
+
+
+def write_exr(path: Path, image: np.ndarray) -> None:
+    """float32 single-channel ("Y") EXR, ZIP-compressed (lossless), written atomically."""
+    import OpenEXR
+
+    from .runfolder import atomic_path
+
+    header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
+    with atomic_path(path) as tmp:
+        with OpenEXR.File(header, {"Y": np.ascontiguousarray(image, dtype=np.float32)}) as f:
+            f.write(str(tmp))
+
+
+def read_exr(path: str | Path) -> np.ndarray:
+    """(H, W) float32 from an image.exr written by this stage."""
+    import OpenEXR
+
+    path = Path(path)
+    if not path.is_file():
+        raise RenderError(f"{path}: expected an EXR image, found nothing; fix: run `python -m pipeline render`")
+    with OpenEXR.File(str(path)) as f:
+        channels = f.channels()
+        if "Y" not in channels:
+            raise RenderError(f"{path}: expected a 'Y' channel, found {sorted(channels)}; fix: re-render it")
+        return np.array(channels["Y"].pixels, dtype=np.float32)
+
+
+def display_png(image: np.ndarray) -> np.ndarray:
+    """(H, W) uint8 sRGB-encoded view of a linear image clipped to [0, 1] (for eyes, not for measurement)."""
+    x = np.clip(image, 0.0, 1.0)
+    srgb = np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.power(x, 1 / 2.4) - 0.055)
+    return np.round(srgb * 255).astype(np.uint8)
+
+
+def write_png(path: Path, image: np.ndarray) -> None:
+    import cv2
+
+    from .runfolder import atomic_path
+
+    with atomic_path(path, suffix=".png") as tmp:
+        if not cv2.imwrite(str(tmp), display_png(image), [cv2.IMWRITE_PNG_COMPRESSION, 1]):
+            raise RenderError(f"{path}: could not write the PNG view; fix: check the disk and permissions")
+
+
+def truth_rows(truth: dict[str, np.ndarray]) -> list[dict[str, object]]:
+    n = len(truth["target_id"])
+    rows = []
+    for i in range(n):
+        row: dict[str, object] = {}
+        for col in TRUTH_COLUMNS:
+            v = truth[col][i]
+            if v.dtype == bool:
+                row[col] = int(v)
+            elif np.issubdtype(v.dtype, np.integer):
+                row[col] = int(v)
+            else:
+                row[col] = float(v)
+        rows.append(row)
+    return rows
+
+
+def render_exposure_to(folder: Path, renderer: Renderer, exposure: Exposure, seed_seq, roi: bool, digest: str,
+                       progress=None) -> dict:  # fmt: skip
+    """Render one exposure into `folder` (image.exr, image.png, truth.csv, then render.json last, so a killed
+    render leaves no stamp and is redone). Returns the render.json record."""
+    from . import runfolder
+
+    t0 = time.perf_counter()
+    res = renderer.render(exposure, seed_seq, roi=roi, progress=progress)
+    t1 = time.perf_counter()
+    write_exr(folder / "image.exr", res.image)
+    write_png(folder / "image.png", res.image)
+    runfolder.write_csv(folder / "truth.csv", truth_rows(res.truth))
+    if res.windows:
+        rows = [{"target_id": t, "x0_px": x, "y0_px": y, "width_px": w, "height_px": h} for x, y, w, h, t in res.windows]
+        runfolder.write_csv(folder / "roi_windows.csv", rows)
+    film: FilmGeometry = res.extra["film"]
+    record = {
+        "hash": digest,
+        "variant": renderer.variant,
+        "libllvm": renderer.choice.libllvm,
+        "roi": roi,
+        "width_px": film.width_px,
+        "height_px": film.height_px,
+        "pitch_um": film.pitch_mm * 1e3,
+        "cx_px": film.cx_px,
+        "cy_px": film.cy_px,
+        "mitsuba_seed": res.extra["seed"],
+        "samples": res.samples,
+        "seconds_mi_render": round(res.seconds_render, 3),
+        "seconds_render_total": round(t1 - t0, 3),
+        "seconds_write": round(time.perf_counter() - t1, 3),
+        "n_visible": int(res.truth["visible"].sum()),
+    }
+    runfolder.write_text(folder / "render.json", json.dumps(record, indent=2) + "\n")
+    return record
+
+
+def is_current(folder: Path, digest: str) -> bool:
+    stamp = folder / "render.json"
+    if not stamp.is_file() or not all((folder / n).is_file() for n in ("image.exr", "image.png", "truth.csv")):
+        return False
+    try:
+        return json.loads(stamp.read_text(encoding="utf-8")).get("hash") == digest
+    except (OSError, json.JSONDecodeError):
+        return False
+
+
+def main(
+    config_path: str | Path,
+    out_dir: str | Path | None = None,
+    overwrite: bool = False,
+    roi: bool | None = None,
+    cases: list[str] | None = None,
+    show_progress: bool = True,
+) -> Path:
+    """Render every exposure of a config (or of `cases`) into the run folder. Returns the folder.
+
+    An existing run folder is reused: exposures whose content hash matches are skipped (same inputs, same
+    pixels), others are rendered; `overwrite` re-renders everything.
+    """
+    from . import runfolder
+    from .config import load_config
+
+    config = load_config(config_path)
+    roi = config.render.roi if roi is None else roi
+    selected = [i for i, c in enumerate(config.cases) if cases is None or c.name in cases]
+    if cases is not None:
+        unknown = sorted(set(cases) - {c.name for c in config.cases})
+        if unknown:
+            raise ConfigError(
+                f"--case: expected case names from {config_path} ({', '.join(c.name for c in config.cases)}), "
+                f"found {unknown}; fix: correct the names"
+            )
+    # the render stage adds to a run folder (it is the cache), so an existing folder is not an error
+    run_dir = runfolder.prepare(out_dir, stem=f"render-{Path(config_path).stem}", overwrite=True)
+    renderer = Renderer(config)
+    runfolder.write_inputs(run_dir, config)
+    todo = []
+    for ci in selected:
+        for ei, exposure in enumerate(case_exposures(config, config.cases[ci])):
+            folder = run_dir / "cases" / config.cases[ci].name / exposure_name(ei)
+            digest = content_hash(config, ci, ei, renderer.variant, roi)
+            if overwrite or not is_current(folder, digest):
+                todo.append((ci, ei, exposure, folder, digest))
+    skipped = 2 * len(selected) - len(todo)
+    if skipped and show_progress:
+        print(f"render: {skipped} exposure(s) up to date, {len(todo)} to render", flush=True)
+    for ci, ei, exposure, folder, digest in todo:
+        label = f"render case {config.cases[ci].name} {exposure_name(ei)}"
+        with runfolder.fraction_bar(label, enabled=show_progress) as progress:
+            render_exposure_to(folder, renderer, exposure, exposure_seed(config, ci, ei), roi, digest, progress)
+    runfolder.write_text(
+        run_dir / "render.json",
+        json.dumps({"variant": renderer.variant, "libllvm": renderer.choice.libllvm, "tried": renderer.choice.tried,
+                    "roi": roi, "exposures": 2 * len(selected), "rendered": len(todo)}, indent=2) + "\n",  # fmt: skip
+    )
+    return run_dir
