@@ -213,3 +213,25 @@ def grid_of_plates(
     w = int(np.ceil(2 * margin_px + (columns - 1) * step[0] * px_per_m + size[0] * px_per_m)) + 2
     h = int(np.ceil(2 * margin_px + (rows - 1) * step[1] * px_per_m + size[1] * px_per_m)) + 2
     return (h, w), plates
+
+
+def exposure_plates(exposure, film, points_m: np.ndarray, depth_order: bool = True) -> list[PlateInstance]:
+    """The plates of targets at `points_m` (N, 3) (plates in planes Y = const facing +Y, a along +X, b along +Z)
+    as seen by `exposure` (geometry.Exposure) on `film` (anything with cx_px, cy_px, pitch_mm, e.g.
+    render.FilmGeometry): exact pinhole homographies, so rotated stations get true perspective. Ordered
+    farthest first (when depth_order) so that nearer plates drawn later occlude farther ones; marker id = index.
+
+    With camera coordinates p_c = R (P - C) and w = -y_c: u w = f x_c - cx y_c, v w = -f z_c - cy y_c
+    (f = c / pitch), the collinearity equations of geometry.py in OpenCV pixels."""
+    r = exposure.cam_from_object
+    f = exposure.c_mm / film.pitch_mm
+    a = np.array([[f, -film.cx_px, 0.0], [0.0, -film.cy_px, -f], [0.0, -1.0, 0.0]])
+    e_x, e_z = r @ np.array([1.0, 0.0, 0.0]), r @ np.array([0.0, 0.0, 1.0])
+    plates, depth = [], []
+    for i, p in enumerate(np.asarray(points_m, dtype=float)):
+        t = r @ (p - exposure.position_m)
+        plates.append(PlateInstance(i, a @ np.column_stack([e_x, e_z, t])))
+        depth.append(-t[1])
+    if depth_order:
+        plates = [plates[k] for k in np.argsort(depth)[::-1]]
+    return plates

@@ -193,3 +193,16 @@ def test_circle_normals_match_a_known_pose():
     n_true = np.cross(h[:, 0] @ np.linalg.inv(k.k).T, h[:, 1] @ np.linalg.inv(k.k).T)
     n_true /= np.linalg.norm(n_true)
     assert np.abs(normals @ n_true).max() == pytest.approx(1.0, abs=1e-9)
+
+
+def test_occlusion_truth_flags_the_far_plane_not_the_near_one(paper_config):
+    # the detector's figures depend on truth.csv's visible flag: a plate on the nearest plane (Y = 3, facing
+    # stations at Y = 45) cannot be hidden; targets on the farthest plane (Y = 0) are hidden behind nearer plates
+    from pipeline.geometry import build_test_object
+    from pipeline.targets import occlusion
+
+    obj = build_test_object(paper_config.test_object)
+    layout = plate_layout(paper_config.test_object)
+    disc, marker = occlusion(np.array([-1.0, 45.0, 2.0]), obj.points_m, obj.plane, obj.planes_y_m, layout)
+    assert not (disc | marker)[obj.plane == 2].any()
+    assert (disc | marker)[obj.plane == 0].any()
