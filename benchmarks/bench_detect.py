@@ -8,7 +8,11 @@ paper config (22 px at 45 m with the P-31 to ~100 px), noise-free |mean| and RMS
 The noise is the config's render.sensor when it has noise, else a stand-in sensor (20,000 e- full well,
 10 e- read noise, 12 bits, blur 0.7 px) stated in the output. A tilted-plate line shows the eccentricity before
 and after correction.
-Part 2 (with --run): the detect stage on a run folder of renders (e.g. the 40 exposures of
+Part 2 (--paper, default "1:1,12:2,16:1" = case:station, or "all" for the 40 exposures, ~35 s each): full
+frames of configs/paper_table1.yaml drawn analytically through each station's exact pinhole homographies
+(farthest plates first, so nearer plates occlude), truth from the render stage's `truth_table`; noise-free
+and with the sensor noise; found / visible, misidentified, false, bias, RMS / CRLB, MP/s.
+Part 3 (with --run): the detect stage on a run folder of renders (e.g. the 40 exposures of
 configs/paper_table1.yaml) and its done-when figures from detect_summary.csv.
 Throughput: megapixels per second of `detect_image` (load excluded) on the analytic images and, with --run,
 on the renders.
@@ -56,6 +60,7 @@ def main() -> None:
     ap.add_argument("--config", default=str(REPO / "configs" / "paper_table1.yaml"))
     ap.add_argument("--seeds", type=int, default=4, help="analytic images per radius (16 targets each)")
     ap.add_argument("--quick", action="store_true", help="two radii, two seeds")
+    ap.add_argument("--paper", default="1:1,12:2,16:1", help="case:station list, 'all', or 'none'")
     args = ap.parse_args()
 
     config = load_config(args.config)
@@ -130,6 +135,9 @@ def main() -> None:
         print(f"tilt {tilt:4.0f} deg: " + ", ".join(out))
     print(f"\nthroughput on analytic images: {mpix / secs:.1f} MP/s (detect_image, noise-free images)")
 
+    if args.paper != "none":
+        paper_exposures(config, layout, args.paper, blur, variance, noise_fn)
+
     if args.run:
         run = Path(args.run)
         t = time.perf_counter()
@@ -153,6 +161,62 @@ def main() -> None:
                 print(f"RMS / CRLB: worst {max(f('rms_over_crlb')):.2f}, median {np.median(f('rms_over_crlb')):.2f} (done-when <= 1.5)")
             mps = sum(float(r["megapixels_per_s"]) for r in ok) / len(ok)
             print(f"throughput on renders: {mps:.1f} MP/s mean (load + detect)")
+
+
+def paper_exposures(config, layout, selection, blur, variance, noise_fn) -> None:
+    from pipeline import render
+    from pipeline.geometry import build_test_object, case_exposures
+
+    obj = build_test_object(config.test_object)
+    if selection == "all":
+        todo = [(c, k) for c in range(len(config.cases)) for k in range(2)]
+    else:
+        names = {c.name: i for i, c in enumerate(config.cases)}
+        todo = [(names[a], int(b) - 1) for a, b in (item.split(":") for item in selection.split(","))]
+    print(f"\n# Analytic full frames of {config.name} (blur {blur} px); noise-free | with sensor noise")
+    print("case/station | found/visible | misid | false | hidden acc. | |mean| max px | RMS max px || found/visible | "
+          "misid | false | RMS px | CRLB px | RMS/CRLB | MP/s")
+    totals = np.zeros(6, dtype=int)
+    worst = {"mean": 0.0, "rms": 0.0, "ratio": 0.0}
+    for ci, ei in todo:
+        case = config.cases[ci]
+        exposure = case_exposures(config, case)[ei]
+        camera = config.camera(case.camera)
+        film = render.film_geometry(camera, case.coverage_mm)
+        truth = render.truth_table(obj, exposure, film, layout)
+        plates = [p for p in synthetic.exposure_plates(exposure, film, obj.points_m)
+                  if -400 < p.centre_px[0] < film.width_px + 600 and -400 < p.centre_px[1] < film.height_px + 400]  # fmt: skip
+        clean = synthetic.synthetic_image((film.height_px, film.width_px), layout, plates, blur_sigma_px=blur, fine=16)
+        intr = detect.Intrinsics(camera.principal_distance_mm / film.pitch_mm, film.cx_px, film.cy_px)
+        crlb = lambda r: detect.crlb_disc_px(r, 0.0, 1.0, blur, variance)  # noqa: E731
+        out = []
+        for k, image in enumerate((clean, None)):
+            if image is None:
+                image = noise_fn(clean.astype(np.float64), np.random.default_rng(ci * 2 + ei)).astype(np.float32)
+            t = time.perf_counter()
+            res = detect.detect_image(image, layout, len(obj.target_id), intrinsics=intr)
+            sec = time.perf_counter() - t
+            out.append((detect.evaluate(res, truth, film.pitch_mm * 1e3, crlb if k else None), image.size / 1e6 / sec))
+        (e0, _), (e1, mps) = out
+        for j, e in enumerate((e0, e1)):
+            totals[3 * j : 3 * j + 3] += [e["n_found"], e["n_visible"], e["n_misidentified"] + e["n_false"]]
+        mean0 = max(abs(e0["mean_u_px"]), abs(e0["mean_v_px"]))
+        rms0 = max(e0["rms_u_px"], e0["rms_v_px"])
+        rms1 = math.sqrt(0.5 * (e1["rms_u_px"] ** 2 + e1["rms_v_px"] ** 2))
+        worst["mean"], worst["rms"] = max(worst["mean"], mean0), max(worst["rms"], rms0)
+        worst["ratio"] = max(worst["ratio"], e1.get("rms_over_crlb", float("nan")))
+        print(
+            f"{case.name}/{ei + 1} | {e0['n_found']}/{e0['n_visible']} | {e0['n_misidentified']} | {e0['n_false']} | "
+            f"{e0['n_hidden_accepted']} | {mean0:.4f} | {rms0:.4f} || {e1['n_found']}/{e1['n_visible']} | "
+            f"{e1['n_misidentified']} | {e1['n_false']} | {rms1:.4f} | {e1.get('crlb_px', float('nan')):.4f} | "
+            f"{e1.get('rms_over_crlb', float('nan')):.2f} | {mps:.1f}",
+            flush=True,
+        )
+    print(
+        f"total noise-free: found {totals[0]}/{totals[1]} ({100 * totals[0] / max(totals[1], 1):.2f} %), "
+        f"misidentified + false {totals[2]}; noisy: found {totals[3]}/{totals[4]}, misidentified + false {totals[5]}; "
+        f"worst noise-free |mean| {worst['mean']:.4f} px, RMS {worst['rms']:.4f} px; worst noisy RMS/CRLB {worst['ratio']:.2f}"
+    )
 
 
 if __name__ == "__main__":

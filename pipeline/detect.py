@@ -39,7 +39,7 @@ IMAGE_SUFFIXES = (".exr", ".png", ".tif", ".tiff", ".jpg", ".jpeg")
 DETECTION_COLUMNS = (
     "target_id", "u_px", "v_px", "sigma_u_px", "sigma_v_px", "cov_uv_px2", "x_mm", "z_mm",
     "radius_px", "axis_ratio", "edge_width_px", "contrast", "background", "residual_rms", "residual_snr",
-    "max_sector_rms", "anisotropy_px", "anisotropy_snr", "ecc_u_px", "ecc_v_px", "n_pixels",
+    "max_sector_rms", "anisotropy_px", "anisotropy_snr", "pose_decisive", "ecc_u_px", "ecc_v_px", "n_pixels",
 )  # fmt: skip
 
 
@@ -168,6 +168,7 @@ class DetectSettings:
     residual_floor: float = 0.03  # ... or this fraction of the contrast, whichever is larger (model error)
     max_sector_ratio: float = 3.0  # the same for the worst of 16 angular sectors (occlusion, partial disc)
     sectors: int = 16
+    eccentricity_tolerance_px: float = 0.001  # a tilt whose correction would be below this is not corrected
 
 
 # ------------------------------------------------------------------------------------------------ geometry
@@ -244,13 +245,18 @@ class Intrinsics:
         return np.array([[self.c_px, 0.0, self.cx_px], [0.0, self.c_px, self.cy_px], [0.0, 0.0, 1.0]])
 
 
-def pose_homography(corners_px: np.ndarray, layout: PlateLayout, intrinsics: Intrinsics) -> np.ndarray | None:
+def pose_homography(
+    corners_px: np.ndarray, layout: PlateLayout, intrinsics: Intrinsics
+) -> tuple[np.ndarray, bool] | None:
     """(3, 3) image_from_plate = K [r1 r2 t] of the rigid plate pose that best fits the 4 marker corners
     (planar PnP, IPPE; of its two solutions the one with the smaller reprojection error). None on failure.
 
+    Returns (H, decisive): decisive when the other IPPE solution fits clearly worse (error > 3x + 0.01 px).
     Used only to choose between the two plate normals that the fitted disc ellipse allows (`circle_normals`):
     the marker's own tilt estimate is too noisy to correct with (a free 8-dof homography of a small marker moved
-    the correction of a fronto-parallel plate by 0.02 px, docs/detect.md) but it has no two-fold ambiguity.
+    the correction of a fronto-parallel plate by 0.02 px, docs/detect.md). Under weak perspective a plane and
+    its mirror about the line of sight image alike, so for small markers the choice is not decisive (case 1 of
+    the paper config, 47-px markers: errors 0.012 vs 0.022 px, and the better one was the wrong, 50° pose).
     """
     import cv2
 
@@ -264,10 +270,13 @@ def pose_homography(corners_px: np.ndarray, layout: PlateLayout, intrinsics: Int
         return None
     if not n:
         return None
-    best = int(np.argmin(np.asarray(errs).ravel()))
+    errs = np.asarray(errs, dtype=float).ravel()
+    best = int(np.argmin(errs))
+    other = np.delete(errs, best)
+    decisive = bool(len(other) == 0 or other.min() > 3.0 * errs[best] + 0.01)
     r, _ = cv2.Rodrigues(rvecs[best])
     h = intrinsics.k @ np.column_stack([r[:, 0], r[:, 1], np.asarray(tvecs[best]).ravel()])
-    return h / h[2, 2]
+    return h / h[2, 2], decisive
 
 
 def circle_normals(conic: np.ndarray, intrinsics: Intrinsics) -> np.ndarray:
@@ -603,16 +612,17 @@ def detect_image(
         if fit is None:
             rejections.append(Rejection(i, *apply_h(h, disc_corners)[0], "disc window not inside the image (partial)"))
             continue
-        h_ecc = h
+        h_ecc, decisive = h, False
         if eccentricity == "pose":
-            hp = pose_homography(c, layout, intrinsics)
-            h_ecc = hp if hp is not None else h
-        candidates.append((i, h_ecc, fit, centre0, m0, white_m - black_m))
+            pose = pose_homography(c, layout, intrinsics)
+            if pose is not None:
+                h_ecc, decisive = pose
+        candidates.append((i, h_ecc, fit, centre0, m0, white_m - black_m, decisive))
 
     fits_ok = [c[2].residual_rms for c in candidates if c[2].converged and np.isfinite(c[2].residual_rms)]
     noise = float(np.median(fits_ok)) if fits_ok else float("nan")
     detections = []
-    for i, h, fit, centre0, m0, contrast_m in candidates:
+    for i, h, fit, centre0, m0, contrast_m, decisive in candidates:
         p = fit.params
         rho0 = math.sqrt(abs(np.linalg.det(m0)))
         try:
@@ -625,7 +635,14 @@ def detect_image(
             # a disc whose ellipticity is within its noise (Rayleigh 3.5 sigma: 0.2 % false alarms) is taken as
             # parallel to the image plane: its tilt would be sqrt-noise (ellipticity ~ tilt^2) and correcting
             # with it adds more error than it removes (measured, docs/detect.md)
-            significant = anisotropy > 3.5 * sigma_aniso
+            # ... and one too small to matter is not corrected either: a tilt alpha gives an anisotropy of about
+            # rho alpha^2 / 2 and a correction of about rho^2 alpha / c, so below 0.5 (tol c / rho^1.5)^2 the
+            # skipped correction is under `eccentricity_tolerance_px` (noise-free images: the fit's own sigma is
+            # tiny, and model error alone passed the 3.5-sigma test, costing 0.003 px on 22-px targets)
+            floor_aniso = 0.0
+            if intrinsics is not None:
+                floor_aniso = 0.5 * (settings.eccentricity_tolerance_px * intrinsics.c_px / rho**1.5) ** 2
+            significant = anisotropy > max(3.5 * sigma_aniso, floor_aniso)
             if eccentricity == "pose" and not significant:
                 centre = fit.centre_px.copy()
             elif eccentricity == "pose":
@@ -635,7 +652,12 @@ def detect_image(
                 n_marker = np.linalg.inv(intrinsics.k) @ h[:, 0]
                 n_marker = np.cross(n_marker, np.linalg.inv(intrinsics.k) @ h[:, 1])
                 normals = circle_normals(conic, intrinsics)
-                n = normals[int(np.argmax(np.abs(normals @ n_marker) / np.linalg.norm(n_marker)))]
+                if decisive:
+                    n = normals[int(np.argmax(np.abs(normals @ n_marker) / np.linalg.norm(n_marker)))]
+                else:
+                    # the marker cannot tell the two apart: take the one nearer the optical axis (plates are
+                    # set up to face the camera; the other solution is the mirror about the line of sight)
+                    n = normals[int(np.argmax(np.abs(normals[:, 2])))]
                 centre = centre_from_normal(conic, intrinsics, n)
             elif eccentricity == "homography":
                 centre = fit.centre_px - eccentricity_px(h, layout.disc_radius_m)
@@ -674,6 +696,7 @@ def detect_image(
             "max_sector_rms": float(fit.sector_rms.max()),
             "anisotropy_px": anisotropy,
             "anisotropy_snr": anisotropy / max(sigma_aniso, 1e-15),
+            "pose_decisive": float(decisive),
             "ecc_u_px": float(fit.centre_px[0] - centre[0]),
             "ecc_v_px": float(fit.centre_px[1] - centre[1]),
             "n_pixels": fit.n_pixels,
