@@ -17,6 +17,15 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--overwrite", action="store_true", help="replace a run already in --out")
     p.add_argument("--workers", type=int, default=None, help="threads for the simulation (default: up to 2)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    r = sub.add_parser("render", help="render every exposure (EXR, PNG, truth.csv) of the test object")
+    r.add_argument("config", help="YAML config, e.g. configs/paper_table1.yaml")
+    r.add_argument("--out", default=None, help="run folder (default: a new folder under outputs/); reused as a cache")
+    r.add_argument("--overwrite", action="store_true", help="re-render exposures even when up to date")
+    roi = r.add_mutually_exclusive_group()
+    roi.add_argument("--roi", dest="roi", action="store_true", default=None, help="render only windows around targets")
+    roi.add_argument("--full", dest="roi", action="store_false", help="render full frames (overrides render.roi)")
+    r.add_argument("--case", action="append", default=None, help="render only this case (repeatable)")
+    r.add_argument("--quiet", action="store_true", help="no progress bar")
     return parser
 
 
@@ -30,6 +39,11 @@ def main(argv: list[str] | None = None) -> int:
                 raise PipelineError(f"--workers: expected a positive integer, found {args.workers}")
             run_dir = predict.main(args.config, args.out, args.overwrite, args.workers, show_progress=not args.quiet)
             print(f"wrote {run_dir}/comparison.csv and {run_dir}/report.md")
+        elif args.stage == "render":
+            from . import render
+
+            run_dir = render.main(args.config, args.out, args.overwrite, args.roi, args.case, show_progress=not args.quiet)
+            print(f"wrote {run_dir}/cases/<case>/<exposure>/image.exr, image.png, truth.csv")
     except PipelineError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

@@ -309,10 +309,14 @@ class Renderer:
         mesh = mi.Mesh(name, len(vertices_m), len(faces), props=props, has_vertex_normals=False,
                        has_vertex_texcoords=uv is not None)  # fmt: skip
         params = mi.traverse(mesh)
-        params["vertex_positions"] = mi.Float(np.ascontiguousarray(vertices_m, dtype=np.float32).ravel())
-        params["faces"] = mi.UInt32(np.ascontiguousarray(faces, dtype=np.uint32).ravel())
+        # the buffers' own types: Dr.Jit arrays in JIT variants, dynamic scalar arrays in scalar_rgb
+        def put(key: str, values: np.ndarray, dtype) -> None:
+            params[key] = type(params[key])(np.ascontiguousarray(values, dtype=dtype).ravel())
+
+        put("vertex_positions", vertices_m, np.float32)
+        put("faces", faces, np.uint32)
         if uv is not None:
-            params["vertex_texcoords"] = mi.Float(np.ascontiguousarray(uv, dtype=np.float32).ravel())
+            put("vertex_texcoords", uv, np.float32)
         params.update()
         return mesh
 
@@ -323,8 +327,8 @@ class Renderer:
         v_obj = _plate_points_m(p, corners, dy_m).reshape(-1, 3)
         v_world = v_obj @ WORLD_FROM_OBJECT.T
         base = 4 * np.arange(len(p))[:, None]
-        # counter-clockwise seen from +Y object (-y world): the normal faces the stations
-        faces = np.concatenate([base + [0, 2, 1], base + [0, 3, 2]])
+        # (v1 - v0) x (v2 - v0) points along -y world = +Y object: front faces (which emit) face the stations
+        faces = np.concatenate([base + [0, 1, 2], base + [0, 2, 3]])
         return v_world, faces
 
     def _build_shapes(self) -> dict:
@@ -594,10 +598,13 @@ def read_exr(path: str | Path) -> np.ndarray:
 
 
 def display_png(image: np.ndarray) -> np.ndarray:
-    """(H, W) uint8 sRGB-encoded view of a linear image clipped to [0, 1] (for eyes, not for measurement)."""
-    x = np.clip(image, 0.0, 1.0)
-    srgb = np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.power(x, 1 / 2.4) - 0.055)
-    return np.round(srgb * 255).astype(np.uint8)
+    """(H, W) uint8 sRGB-encoded view of a linear image clipped to [0, 1] (for eyes, not for measurement).
+    A 16-bit lookup table keeps this fast on 137-Mpixel frames."""
+    x = np.linspace(0.0, 1.0, 65536)
+    lut = np.round(255 * np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.power(x, 1 / 2.4) - 0.055)).astype(np.uint8)
+    idx = np.empty(image.shape, dtype=np.uint16)
+    np.multiply(np.clip(image, 0.0, 1.0), 65535.0, out=idx, casting="unsafe")
+    return lut[idx]
 
 
 def write_png(path: Path, image: np.ndarray) -> None:

@@ -1,4 +1,4 @@
-"""Target plate design: the one place that says what a target looks like. Pure numpy (+ cv2.aruco for codes).
+r"""Target plate design: the one place that says what a target looks like. Pure numpy (+ cv2.aruco for codes).
 
 Each target of the test object is a separate flat plate in its plane Y = const, facing the stations (+Y):
 
@@ -201,7 +201,7 @@ def occlusion(
         for q, y_plane in enumerate(planes_y_m):
             y_occ = y_plane - layout.backing_offset_m  # the backing is the largest footprint of a plate
             # an occluder lies strictly between the target and the projection centre
-            if q == p or not (y_target - y_occ) * (centre_m[1] - y_occ) > 0:
+            if q == p or not (y_occ - y_target) * (centre_m[1] - y_occ) > 0:
                 continue
             oxz = points_m[plane == q][:, [0, 2]]
             lo, hi = occluders_on_target_plane(

@@ -1,0 +1,177 @@
+"""Geometry of the render stage: frames, pixel convention, camera mapping, occlusion truth, marker identity.
+
+Tolerances: centroid − projection is pinned at < 0.01 px worst case over every visible target with 256 spp,
+where the render's own sampling noise is ~0.001 px RMS (bench_render.py prints it per spp). The tilt bias of a
+disc imaged as an ellipse is ρ² sin 2α / (2c) ≈ 1e-5 px here (ρ = 10 px, α ≤ 0.3°), far below the tolerance.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from pipeline import render as R
+from pipeline.config import CameraConfig
+from pipeline.geometry import case_exposures, project_film_mm
+
+from .render_helpers import disc_centroids_px, dump_on_failure, tiny_config
+
+VARIANTS = ["auto", "scalar_rgb"]
+
+
+def test_pixel_convention_formulas():
+    cam = CameraConfig(name="c", principal_distance_mm=50, format_mm=(4.0, 3.0), pixel_pitch_um=10,
+                       principal_point_mm=(0.25, -0.1))  # fmt: skip
+    film = R.film_geometry(cam)
+    assert (film.width_px, film.height_px) == (400, 300)
+    # centres at integers: the format centre is at ((W-1)/2, (H-1)/2); the principal point is offset in film axes
+    assert film.cx_px == pytest.approx(199.5 + 25.0)
+    assert film.cy_px == pytest.approx(149.5 + 10.0)  # z down by 0.1 mm -> v larger by 10 px
+    film_mm = np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0], [-0.37, 0.81]])
+    uv = film.pixel_from_film(film_mm)
+    np.testing.assert_allclose(uv[0], [film.cx_px, film.cy_px])
+    np.testing.assert_allclose(uv[1] - uv[0], [100.0, 0.0])  # +x right
+    np.testing.assert_allclose(uv[2] - uv[0], [0.0, -100.0])  # +z up = smaller v
+    np.testing.assert_allclose(film.film_from_pixel(uv), film_mm, atol=1e-12)
+    assert R.MITSUBA_TO_OPENCV_PX == -0.5
+
+
+def test_world_transform_is_a_proper_rotation_for_random_attitudes():
+    from pipeline.config import StationConfig
+
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        st = StationConfig(position_m=(0, 10, 0), rotation_deg=tuple(rng.uniform(-40, 40, 3)))
+        m = R.mitsuba_to_world(st.cam_from_object)
+        np.testing.assert_allclose(m.T @ m, np.eye(3), atol=1e-12)
+        assert np.linalg.det(m) == pytest.approx(1.0)
+        # Mitsuba's forward axis is the camera's viewing direction (-y_c) mapped into the world
+        np.testing.assert_allclose(m[:, 2], R.WORLD_FROM_OBJECT @ -st.cam_from_object[1], atol=1e-12)
+
+
+def _render(cfg, variant, seed=0, roi=None, station=0):
+    renderer = R.Renderer(cfg, variant=variant)
+    exposure = case_exposures(cfg, cfg.cases[0])[station]
+    return renderer, exposure, renderer.render(exposure, np.random.SeedSequence(seed), roi=roi)
+
+
+@pytest.mark.parametrize("variant", VARIANTS)
+@pytest.mark.parametrize("rotation_deg", [(0.0, 0.0, 0.0), (0.2, 0.3, 10.0)], ids=["level", "rotated"])
+def test_disc_centroid_matches_projection(variant, rotation_deg, tmp_path):
+    """Small targets at known points, off-centre principal point, (un)rotated camera: < 0.01 px."""
+    cfg = tiny_config(rotation_deg=rotation_deg, spp=256)
+    renderer, exposure, res = _render(cfg, variant)
+    vis = res.truth["visible"]
+    assert vis.sum() >= 4, "the test geometry should show most of its 6 targets"
+    uv = np.column_stack([res.truth["u_px"], res.truth["v_px"]])[vis]
+    radius_px = 0.1 * 100.0 / 100.0 / 0.01  # r * c / D / pitch
+    err = disc_centroids_px(res.image, uv, radius_px) - uv
+    print(f"{renderer.variant} {rotation_deg}: worst |centroid - projection| = {np.abs(err).max():.5f} px")
+    with dump_on_failure(tmp_path, rendered=res.image):
+        assert np.abs(err).max() < 0.01
+
+
+def test_mitsuba_pixel_centre_is_half_a_pixel_off(tmp_path):
+    """Pin Mitsuba's convention with a bare mi.render: its pixel i covers [i, i+1), so a disc's centroid in
+    pixel-index coordinates is our OpenCV u (= Mitsuba coordinate - 0.5), not the Mitsuba coordinate."""
+    cfg = tiny_config(spp=256)
+    renderer = R.Renderer(cfg)
+    exposure = case_exposures(cfg, cfg.cases[0])[0]
+    film = R.film_geometry(exposure.camera, exposure.coverage_mm)
+    scene, _ = renderer.aim(exposure, film)
+    image = np.array(renderer.mi.render(scene, seed=1, spp=256), dtype=np.float32)[:, :, 0]
+    truth = R.truth_table(renderer.obj, exposure, film, renderer.layout)
+    vis = truth["visible"]
+    uv = np.column_stack([truth["u_px"], truth["v_px"]])[vis]
+    err = disc_centroids_px(image, uv, 10.0) - uv
+    with dump_on_failure(tmp_path, bare_mi_render=image):
+        assert np.abs(err).max() < 0.01
+        mitsuba_coords = uv - R.MITSUBA_TO_OPENCV_PX
+        assert np.abs(disc_centroids_px(image, uv, 10.0) - mitsuba_coords).min() > 0.49
+
+
+def test_larger_x_right_larger_z_up():
+    cfg = tiny_config(principal_point_mm=(0.0, 0.0))
+    _, exposure, res = _render(cfg, "auto")
+    t = res.truth
+    vis = t["visible"]
+    order_x = np.argsort(t["X_m"][vis], kind="stable")
+    same_row = t["Z_m"][vis][order_x] == t["Z_m"][vis][order_x][0]
+    assert np.all(np.diff(t["u_px"][vis][order_x][same_row]) > 0)
+    low, high = t["Z_m"][vis] == 0, t["Z_m"][vis] == 2
+    assert t["v_px"][vis][high].max() < t["v_px"][vis][low].min()
+    # and the image agrees: the disc of the target at X = 2, Z = 2 is bright where truth puts it
+    k = int(np.flatnonzero((t["X_m"] == 2) & (t["Z_m"] == 2))[0])
+    assert res.image[int(round(t["v_px"][k])), int(round(t["u_px"][k]))] == 1.0
+
+
+def test_truth_uses_the_collinearity_projection():
+    cfg = tiny_config(rotation_deg=(0.2, 0.3, 10.0))
+    renderer, exposure, res = _render(cfg, "auto")
+    film = R.film_geometry(exposure.camera, exposure.coverage_mm)
+    film_mm, depth = project_film_mm(exposure, renderer.obj.points_m)
+    np.testing.assert_allclose(np.column_stack([res.truth["u_px"], res.truth["v_px"]]), film.pixel_from_film(film_mm))
+    np.testing.assert_allclose(res.truth["depth_m"], depth)
+
+
+def test_occlusion_truth_brackets_mitsuba_ray_casts(paper_case_renderer):
+    """Truth's disc occlusion (exact homothety test) against rays cast in the Mitsuba scene: every target whose
+    disc, shrunk by 0.5 %, is hit by a nearer surface is flagged, and none is flagged whose disc grown by
+    0.5 % is clear. Case 1, station 1: the paper's geometry, where near plates do hide far targets."""
+    renderer, cfg = paper_case_renderer
+    if renderer.variant == "scalar_rgb":
+        pytest.skip("vectorised ray casts need a JIT variant")
+    mi = renderer.mi
+    exposure = case_exposures(cfg, cfg.cases[0])[0]
+    film = R.film_geometry(exposure.camera, exposure.coverage_mm)
+    scene, _ = renderer.aim(exposure, film)
+    truth = R.truth_table(renderer.obj, exposure, film, renderer.layout)
+    occ = truth["disc_occluded"]
+    assert 0 < occ.sum() < len(occ), "case 1 should have some, not all, discs hidden"
+    centre = exposure.position_m
+    t = np.linspace(0, 2 * np.pi, 256, endpoint=False)
+    hits = {}
+    for scale in (0.995, 1.005):
+        rim = renderer.layout.disc_radius_m * scale * np.column_stack([np.cos(t), np.sin(t)])
+        pts = np.repeat(renderer.obj.points_m[:, None, :], len(t) + 1, axis=1)
+        pts[:, 1:, 0] += rim[:, 0]
+        pts[:, 1:, 2] += rim[:, 1]
+        d = (pts - centre).reshape(-1, 3)
+        dist = np.linalg.norm(d, axis=1)
+        dw = (d / dist[:, None]) @ R.WORLD_FROM_OBJECT.T
+        ow = np.repeat((R.WORLD_FROM_OBJECT @ centre)[None], len(d), axis=0)
+        ray = mi.Ray3f(mi.Point3f(*ow.T.astype(np.float32)), mi.Vector3f(*dw.T.astype(np.float32)))
+        si = scene.ray_intersect(ray)
+        t_hit = np.array(si.t)
+        # hit clearly before the target's own plane (its backing sits 1 mm behind it)
+        blocked = (t_hit < dist - 5e-4).reshape(len(pts), -1)
+        hits[scale] = blocked.any(axis=1)
+    assert np.all(occ[hits[0.995]]), np.flatnonzero(hits[0.995] & ~occ)
+    assert not np.any(occ & ~hits[1.005]), np.flatnonzero(occ & ~hits[1.005])
+
+
+@pytest.fixture(scope="module")
+def paper_case_renderer():
+    from pipeline.config import load_config
+
+    cfg = load_config(R.SCENE_FILE.parent.parent / "configs" / "paper_table1.yaml")
+    return R.Renderer(cfg), cfg
+
+
+def test_markers_identify_every_visible_target_at_the_smallest_scale(tmp_path):
+    """Case 1's smallest scale (plane 1 at 45 m, c = 100 mm, 10 um: 4.5 mm on the object per pixel): every
+    visible target's ArUco id is decoded, none wrongly, and the code is not mirrored."""
+    import cv2
+
+    cfg = tiny_config(distance_m=45.0, principal_point_mm=(0.0, 0.0), x=(0, 1, 1), z=(0, 0, 2),
+                      station_xz=(0.6, 0.0), format_mm=(12.0, 6.0), spp=4)  # fmt: skip
+    _, _, res = _render(cfg, "auto")
+    img8 = R.display_png(res.image)
+    dictionary = cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_5X5_1000)
+    detector = cv2.aruco.ArucoDetector(dictionary, cv2.aruco.DetectorParameters())
+    _corners, ids, _rej = detector.detectMarkers(img8)
+    found = set() if ids is None else set(int(i) for i in ids.ravel())
+    expected = set(int(i) for i in res.truth["target_id"][res.truth["visible"]])
+    with dump_on_failure(tmp_path, smallest_scale=res.image):
+        assert len(expected) == 2
+        assert found == expected
