@@ -1,0 +1,211 @@
+"""Render stage behaviour: ROI vs full frame, reproducibility, EXR, sensor model, variant fallback, caching."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from pipeline import render as R
+from pipeline.config import SensorConfig, parse_config
+from pipeline.errors import ConfigError
+from pipeline.geometry import case_exposures
+
+from .render_helpers import REPO, disc_centroids_px, dump_on_failure, tiny_config
+
+
+def _render(cfg, seed=0, roi=None, variant=None):
+    renderer = R.Renderer(cfg, variant=variant)
+    exposure = case_exposures(cfg, cfg.cases[0])[0]
+    return renderer, renderer.render(exposure, np.random.SeedSequence(seed), roi=roi)
+
+
+@pytest.mark.parametrize("variant", ["auto", "scalar_rgb"])
+def test_roi_gives_the_same_target_pixels_as_full_frame(variant, tmp_path):
+    cfg = tiny_config(spp=64, rotation_deg=(0.1, 0.1, 5.0))
+    renderer, full = _render(cfg, roi=False, variant=variant)
+    _, roi = _render(cfg, roi=True, variant=variant)
+    assert roi.windows, "ROI mode should render windows"
+    mask = np.zeros(full.image.shape, dtype=bool)
+    for x0, y0, w, h, _ in roi.windows:
+        mask[y0 : y0 + h, x0 : x0 + w] = True
+    assert roi.samples < full.samples
+    with dump_on_failure(tmp_path, full=full.image, roi=roi.image):
+        # nothing bright outside the windows: the windows hold every target pixel
+        assert not (full.image[~mask] > 0).any()
+        if renderer.variant != "scalar_rgb":
+            # JIT path: a pixel's samples depend only on (seed, pixel), so the pixels are identical
+            assert np.array_equal(full.image[mask], roi.image[mask])
+        else:
+            # scalar path renders windows through mi.render crops (different sample streams): same geometry
+            vis = full.truth["visible"]
+            uv = np.column_stack([full.truth["u_px"], full.truth["v_px"]])[vis]
+            d = disc_centroids_px(full.image, uv, 10.0) - disc_centroids_px(roi.image, uv, 10.0)
+            assert np.abs(d).max() < 0.02  # two 64-spp renders, each ~0.003 px RMS sampling noise
+            assert np.abs(full.image[mask].sum() - roi.image[mask].sum()) / full.image.sum() < 1e-3
+
+
+def test_same_seed_same_variant_is_bitwise_identical_and_seeds_differ():
+    cfg = tiny_config(spp=4, render={"sensor": {"full_well_e": 5000, "read_noise_e": 5, "bits": 12, "blur_sigma_px": 0.7}})
+    _, a = _render(cfg, seed=7)
+    _, b = _render(cfg, seed=7)
+    _, c = _render(cfg, seed=8)
+    assert np.array_equal(a.image, b.image)
+    assert not np.array_equal(a.image, c.image)
+
+
+def test_exr_round_trip_is_bitwise_and_writes_are_atomic(tmp_path, monkeypatch):
+    rng = np.random.default_rng(0)
+    img = rng.random((37, 53), dtype=np.float32)
+    path = tmp_path / "image.exr"
+    R.write_exr(path, img)
+    back = R.read_exr(path)
+    assert back.dtype == np.float32 and np.array_equal(back, img)
+
+    import OpenEXR
+
+    class Boom(RuntimeError):
+        pass
+
+    class KilledMidWrite:
+        """Stands in for OpenEXR.File: leaves half a file behind, then dies."""
+
+        def __init__(self, *args, **kwargs):
+            pass
+
+        def __enter__(self):
+            return self
+
+        def __exit__(self, *exc):
+            return False
+
+        def write(self, _path):
+            Path(_path).write_bytes(b"half a file")
+            raise Boom("killed mid-write")
+
+    failing_file = KilledMidWrite
+    monkeypatch.setattr(OpenEXR, "File", failing_file)
+    with pytest.raises(Boom):
+        R.write_exr(path, np.zeros((5, 5), dtype=np.float32))
+    monkeypatch.undo()
+    assert np.array_equal(R.read_exr(path), img), "the old file must survive a failed write"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["image.exr"], "no temporary file may be left"
+
+
+def test_sensor_model_statistics():
+    rng = np.random.default_rng(1)
+    flat = np.full((400, 400), 0.5, dtype=np.float32)
+    s = SensorConfig(full_well_e=10000, read_noise_e=20)
+    out = R.apply_sensor(flat, s, rng)
+    expected_var = (0.5 * 10000 + 20**2) / 10000**2  # Poisson + Gaussian, in radiance units
+    assert out.mean() == pytest.approx(0.5, abs=3 * np.sqrt(expected_var / out.size))
+    assert out.var() == pytest.approx(expected_var, rel=0.02)  # 160k samples: var's rel. SE ~0.35 %
+    q = R.apply_sensor(np.linspace(0, 1, 1000, dtype=np.float32)[None], SensorConfig(bits=3), rng)
+    assert set(np.round(q.ravel() * 7, 6)) <= set(float(k) for k in range(8))
+    spot = np.zeros((41, 41), dtype=np.float32)
+    spot[20, 20] = 1.0
+    blurred = R.apply_sensor(spot, SensorConfig(blur_sigma_px=2.0), rng)
+    assert blurred.sum() == pytest.approx(1.0, rel=1e-5)
+    vv, uu = np.mgrid[0:41, 0:41]
+    assert (blurred * (uu - 20) ** 2).sum() == pytest.approx(4.0, rel=1e-3)
+    assert np.array_equal(R.apply_sensor(flat, SensorConfig(), rng), flat)
+
+
+def test_config_errors_say_what_and_how_to_fix():
+    with pytest.raises(ConfigError, match="power of two"):
+        tiny_config(spp=6)
+    with pytest.raises(ConfigError, match="needs full_well_e"):
+        tiny_config(render={"sensor": {"read_noise_e": 3}})
+    cfg_data = yaml.safe_load((REPO / "configs" / "paper_table1.yaml").read_text())
+    cfg_data["cameras"] = {"P-31": {"preset": "P-31", "distortion": {"k1": 1e-5}}}
+    cfg = parse_config(cfg_data)
+    with pytest.raises(ConfigError, match="no lens distortion yet"):
+        R.check_camera(cfg.camera("P-31"))
+
+
+_FALLBACK_SCRIPT = """
+import sys, numpy as np
+sys.path.insert(0, sys.argv[1])
+from tests.render_helpers import tiny_config
+from pipeline import render as R
+from pipeline.geometry import case_exposures
+cfg = tiny_config(spp=4)
+r = R.Renderer(cfg)
+res = r.render(case_exposures(cfg, cfg.cases[0])[0], np.random.SeedSequence(0))
+print("VARIANT", r.variant, "VISIBLE", int(res.truth["visible"].sum()), "MAX", float(res.image.max()))
+"""
+
+
+def _fallback_run(libllvm: str) -> subprocess.CompletedProcess:
+    env = dict(os.environ, DRJIT_LIBLLVM_PATH=libllvm, PYTHONPATH=str(REPO))
+    return subprocess.run([sys.executable, "-c", _FALLBACK_SCRIPT, str(REPO)], env=env, capture_output=True,
+                          text=True, timeout=600)  # fmt: skip
+
+
+@pytest.mark.parametrize(
+    "libllvm",
+    ["/nonexistent/libLLVM-99.so", "/usr/lib/x86_64-linux-gnu/libLLVM-15.so"],
+    ids=["missing-lib", "llvm15-aborts"],
+)
+def test_without_a_usable_libllvm_the_stage_renders_with_scalar(libllvm):
+    """A fresh machine: no libLLVM 19, and LLVM 15 aborts the process at the first llvm render. The probe
+    runs in a child, so the stage falls back to scalar_rgb with one warning line naming the fix."""
+    if "15" in libllvm and not Path(libllvm).exists():
+        pytest.skip("LLVM 15 is not installed here")
+    proc = _fallback_run(libllvm)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert "VARIANT scalar_rgb VISIBLE 6 MAX 1.0" in proc.stdout, proc.stdout + proc.stderr[-2000:]
+    warnings = [ln for ln in proc.stderr.splitlines() if ln.startswith("warning: no usable libLLVM")]
+    assert len(warnings) == 1 and "apt-get install -y libllvm19" in warnings[0], proc.stderr[-2000:]
+
+
+def test_stage_writes_run_folder_reuses_and_overwrites(tmp_path):
+    cfg_path = tmp_path / "tiny.yaml"
+    cfg = tiny_config(spp=4)
+    cfg_path.write_text(yaml.safe_dump(cfg.model_dump(mode="json")))
+    out = tmp_path / "run"
+    R.main(cfg_path, out, show_progress=False)
+    folder = out / "cases" / "t" / "station1"
+    names = sorted(p.name for p in folder.iterdir())
+    assert names == ["image.exr", "image.png", "render.json", "truth.csv"]
+    header = (folder / "truth.csv").read_text().splitlines()[0].split(",")
+    assert header[:8] == ["target_id", "plane", "X_m", "Y_m", "Z_m", "u_px", "v_px", "visible"]
+    img = R.read_exr(folder / "image.exr")
+    assert img.shape == (320, 400) and img.dtype == np.float32
+    stamp = json.loads((folder / "render.json").read_text())
+    mtime = (folder / "image.exr").stat().st_mtime_ns
+
+    R.main(cfg_path, out, show_progress=False)  # same inputs: reused
+    assert (folder / "image.exr").stat().st_mtime_ns == mtime
+    R.main(cfg_path, out, overwrite=True, show_progress=False)  # forced
+    assert (folder / "image.exr").stat().st_mtime_ns != mtime
+    assert np.array_equal(R.read_exr(folder / "image.exr"), img)  # and bitwise the same pixels
+
+    changed = cfg.model_dump(mode="json")
+    changed["render"]["seed"] = 5
+    cfg_path.write_text(yaml.safe_dump(changed))
+    R.main(cfg_path, out, show_progress=False)  # a pixel-affecting change: re-rendered
+    assert json.loads((folder / "render.json").read_text())["hash"] != stamp["hash"]
+
+    (folder / "render.json").unlink()  # what a render killed before its stamp leaves behind
+    R.main(cfg_path, out, show_progress=False)
+    assert (folder / "render.json").is_file()
+    assert not [p for p in out.rglob("*.tmp*")]
+
+
+def test_cli_render_subcommand(tmp_path):
+    cfg_path = tmp_path / "tiny.yaml"
+    cfg_path.write_text(yaml.safe_dump(tiny_config(spp=1).model_dump(mode="json")))
+    env = dict(os.environ, PYTHONPATH=str(REPO))
+    cmd = [sys.executable, "-m", "pipeline", "render", str(cfg_path), "--out", str(tmp_path / "run"), "--roi", "--quiet"]
+    proc = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr
+    assert (tmp_path / "run" / "cases" / "t" / "station2" / "roi_windows.csv").is_file()
+    bad = subprocess.run(cmd[:5] + ["--case", "nope", "--quiet"], env=env, capture_output=True, text=True, timeout=600)
+    assert bad.returncode == 2 and "expected case names" in bad.stderr
