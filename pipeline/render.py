@@ -28,7 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .config import CameraConfig, Config, RenderConfig, SensorConfig
+from .config import CameraConfig, Config, Distortion, RenderConfig, SensorConfig
 from .errors import ConfigError, PipelineError
 from .geometry import Exposure, TestObject, build_test_object, case_exposures, in_format, project_film_mm
 from .targets import SCENE_FILE, PlateLayout, marker_atlas, occlusion, plate_layout, scene_description
@@ -54,6 +54,15 @@ def _pcg(v):
     state = v * 747796405 + 2891336453
     word = ((state >> ((state >> 28) + 4)) ^ state) * 277803737
     return (word >> 22) ^ word
+
+
+def _undistorted_position(fx, fy, film: "FilmGeometry", dist: Distortion):
+    """Film fractions of an imaged sample position -> film fractions of the pinhole ray that lands there."""
+    u = fx * film.width_px + MITSUBA_TO_OPENCV_PX  # OpenCV pixel of the sample
+    v = fy * film.height_px + MITSUBA_TO_OPENCV_PX
+    x, z = undistort_film_mm((u - film.cx_px) * film.pitch_mm, (film.cy_px - v) * film.pitch_mm, dist)
+    u_ideal, v_ideal = film.cx_px + x / film.pitch_mm, film.cy_px - z / film.pitch_mm
+    return (u_ideal - MITSUBA_TO_OPENCV_PX) / film.width_px, (v_ideal - MITSUBA_TO_OPENCV_PX) / film.height_px
 
 
 def _bit_reverse(i: int, bits: int) -> int:
@@ -132,13 +141,41 @@ def sensor_fields(camera: CameraConfig, film: FilmGeometry) -> dict:
     }
 
 
-def check_camera(camera: CameraConfig) -> None:
+def has_distortion(camera: CameraConfig) -> bool:
     d = camera.distortion
-    if any(v != 0 for v in (d.k1, d.k2, d.k3, d.p1, d.p2)):
+    return any(v != 0 for v in (d.k1, d.k2, d.k3, d.p1, d.p2))
+
+
+def distort_film_mm(x, z, dist: Distortion):
+    """Brown–Conrady on film coordinates in mm from the principal point, ideal (pinhole) -> imaged:
+    x_d = x (1 + k1 r² + k2 r⁴ + k3 r⁶) + 2 p1 x z + p2 (r² + 2 x²), z_d = z (1 + ...) + p1 (r² + 2 z²) + 2 p2 x z,
+    r² = x² + z² in mm² (k1 in mm⁻², k2 in mm⁻⁴, k3 in mm⁻⁶, p in mm⁻¹; OpenCV's form with z as its y).
+    Written with + - * only, so it runs on numpy and Dr.Jit arrays alike."""
+    r2 = x * x + z * z
+    radial = 1.0 + r2 * (dist.k1 + r2 * (dist.k2 + r2 * dist.k3))
+    xd = x * radial + 2.0 * dist.p1 * x * z + dist.p2 * (r2 + 2.0 * x * x)
+    zd = z * radial + dist.p1 * (r2 + 2.0 * z * z) + 2.0 * dist.p2 * x * z
+    return xd, zd
+
+
+def undistort_film_mm(xd, zd, dist: Distortion, iterations: int = 12):
+    """Inverse of `distort_film_mm` by fixed-point iteration (converges for the mild distortion of metric
+    cameras; `test_distortion_round_trip` pins the residual). numpy or Dr.Jit arrays."""
+    x, z = xd, zd
+    for _ in range(iterations):
+        r2 = x * x + z * z
+        radial = 1.0 + r2 * (dist.k1 + r2 * (dist.k2 + r2 * dist.k3))
+        x = (xd - 2.0 * dist.p1 * x * z - dist.p2 * (r2 + 2.0 * x * x)) / radial
+        z = (zd - dist.p1 * (r2 + 2.0 * z * z) - 2.0 * dist.p2 * x * z) / radial
+    return x, z
+
+
+def check_camera(camera: CameraConfig, variant: str) -> None:
+    if has_distortion(camera) and variant == "scalar_rgb":
         raise ConfigError(
-            f"cameras.{camera.name}.distortion: expected all zero for rendering, found {d.model_dump()}; "
-            "the render stage's pinhole sensor has no lens distortion yet (docs/render.md, 'Not done'); "
-            "fix: set the coefficients to 0 for renders"
+            f"cameras.{camera.name}.distortion: expected all zero with scalar_rgb, found "
+            f"{camera.distortion.model_dump()}; lens distortion is rendered by the JIT tracer only (mi.render's "
+            "sensor is a pure pinhole); fix: install libLLVM 19 (see docs/render.md) or set the coefficients to 0"
         )
 
 
@@ -167,15 +204,18 @@ def _plate_points_m(points_m: np.ndarray, ab_m: np.ndarray, dy_m: float = 0.0) -
 
 
 def project_px(exposure: Exposure, film: FilmGeometry, points_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(N, 3) object points -> (N, 2) OpenCV pixels and (N,) depth in metres (positive in front)."""
+    """(N, 3) object points -> (N, 2) OpenCV pixels (lens distortion included) and (N,) depth in metres."""
     film_mm, depth_m = project_film_mm(exposure, points_m)
+    if has_distortion(exposure.camera):
+        film_mm = np.column_stack(distort_film_mm(film_mm[:, 0], film_mm[:, 1], exposure.camera.distortion))
     return film.pixel_from_film(film_mm), depth_m
 
 
 def truth_table(obj: TestObject, exposure: Exposure, film: FilmGeometry, layout: PlateLayout) -> dict[str, np.ndarray]:
     """Per target (N,) columns of truth.csv (TRUTH_COLUMNS).
 
-    u_px, v_px: the pinhole projection of the target point (the disc centre), OpenCV convention.
+    u_px, v_px: the projection of the target point (the disc centre), lens distortion included, OpenCV
+    convention.
     in_image: the whole disc and marker quiet zone project inside the image, in front of the camera.
     disc_occluded / marker_occluded: a nearer plate hides some of it (exact, `targets.occlusion`).
     visible = in_image and neither occluded: the targets a detector must find and identify.
@@ -392,8 +432,9 @@ class Renderer:
 
     def aim(self, exposure: Exposure, film: FilmGeometry):
         """The scene of the exposure's camera with the sensor at its station. Returns (scene, params)."""
-        check_camera(exposure.camera)
+        check_camera(exposure.camera, self.variant)
         scene, params = self.scene(exposure.camera, film)
+        self._camera = exposure.camera
         m = np.eye(4)
         m[:3, :3] = mitsuba_to_world(exposure.cam_from_object)
         m[:3, 3] = WORLD_FROM_OBJECT @ exposure.position_m
@@ -461,7 +502,10 @@ class Renderer:
         scr_y = _pcg(key ^ u32(0xB5297A4D)) & (spp - 1)
         col = f32(p % film.width_px)
         row = f32(p // film.width_px)
-        sensor = scene.sensor() if hasattr(scene, "sensor") else scene.sensors()[0]
+        sensor = scene.sensors()[0]
+        dist = film_camera = None
+        if has_distortion(self._camera):
+            dist, film_camera = self._camera.distortion, film
         to_unit = 1.0 / 16777216.0  # 24 random bits -> [0, 1)
         total = np.zeros(len(pixel_index), dtype=np.float64)
         for g0 in range(0, spp, UNROLL):
@@ -475,6 +519,8 @@ class Renderer:
                     fy = (row + (f32(scr_y ^ _bit_reverse(j, bits)) + jy) / spp) / film.height_px
                 else:  # independent
                     fx, fy = (col + jx) / film.width_px, (row + jy) / film.height_px
+                if dist is not None:
+                    fx, fy = _undistorted_position(fx, fy, film_camera, dist)
                 ray, weight = sensor.sample_ray(0.0, 0.5, mi.Point2f(fx, fy), mi.Point2f(0.5, 0.5))
                 # What the path integrator with max_depth 1 computes, without its unused machinery: the
                 # radiance of the first surface hit (only emitters are bright; nothing is lit).

@@ -175,3 +175,42 @@ def test_markers_identify_every_visible_target_at_the_smallest_scale(tmp_path):
     with dump_on_failure(tmp_path, smallest_scale=res.image):
         assert len(expected) == 2
         assert found == expected
+
+
+def test_distortion_round_trip():
+    from pipeline.config import Distortion
+
+    d = Distortion(k1=3e-7, k2=-3e-11, k3=1e-15, p1=2e-6, p2=-1e-6)  # ~0.2 mm at the P-31 corner
+    rng = np.random.default_rng(0)
+    x, z = rng.uniform(-58, 58, 1000), rng.uniform(-58, 58, 1000)  # the whole P-31 film, mm
+    xd, zd = R.distort_film_mm(x, z, d)
+    assert np.abs(np.hypot(xd - x, zd - z)).max() > 0.05  # a distortion worth several pixels
+    xu, zu = R.undistort_film_mm(xd, zd, d)
+    assert np.abs(xu - x).max() < 1e-9 and np.abs(zu - z).max() < 1e-9
+
+
+def test_distorted_camera_centroids_match_distorted_projection(tmp_path):
+    """Brown–Conrady inside the render: centroid vs distorted projection < 0.01 px while the distortion moves
+    the targets by up to ~1.5 px. The disc's image is then not exactly symmetric: its centroid moves by about
+    r²/8 times the second derivative of the distortion, ~0.002 px here (k1 = 1e-3 mm^-2, r = 0.1 mm)."""
+    cfg_data = tiny_config(spp=256, rotation_deg=(0.2, 0.3, 10.0)).model_dump(mode="json")
+    cfg_data["cameras"]["tiny"]["distortion"] = {"k1": 1e-3, "p1": 1e-4, "p2": -5e-5}
+    from pipeline.config import parse_config
+
+    cfg = parse_config(cfg_data)
+    renderer = R.Renderer(cfg)
+    if renderer.variant == "scalar_rgb":
+        with pytest.raises(Exception, match="JIT tracer only"):
+            renderer.render(case_exposures(cfg, cfg.cases[0])[0], np.random.SeedSequence(0))
+        return
+    exposure = case_exposures(cfg, cfg.cases[0])[0]
+    res = renderer.render(exposure, np.random.SeedSequence(0))
+    vis = res.truth["visible"]
+    uv = np.column_stack([res.truth["u_px"], res.truth["v_px"]])[vis]
+    film = R.film_geometry(exposure.camera, exposure.coverage_mm)
+    film_mm, _ = project_film_mm(exposure, renderer.obj.points_m)
+    pinhole = film.pixel_from_film(film_mm)[vis]
+    assert np.abs(uv - pinhole).max() > 0.5, "the test needs a distortion that matters"
+    err = disc_centroids_px(res.image, uv, 10.0) - uv
+    with dump_on_failure(tmp_path, distorted=res.image):
+        assert np.abs(err).max() < 0.01

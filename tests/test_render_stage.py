@@ -125,8 +125,9 @@ def test_config_errors_say_what_and_how_to_fix():
     cfg_data = yaml.safe_load((REPO / "configs" / "paper_table1.yaml").read_text())
     cfg_data["cameras"] = {"P-31": {"preset": "P-31", "distortion": {"k1": 1e-5}}}
     cfg = parse_config(cfg_data)
-    with pytest.raises(ConfigError, match="no lens distortion yet"):
-        R.check_camera(cfg.camera("P-31"))
+    with pytest.raises(ConfigError, match="rendered by the JIT tracer only"):
+        R.check_camera(cfg.camera("P-31"), "scalar_rgb")
+    R.check_camera(cfg.camera("P-31"), "llvm_ad_rgb")
 
 
 _FALLBACK_SCRIPT = """
