@@ -103,6 +103,58 @@ class TestObjectConfig(_Model):
         return v
 
 
+class SensorConfig(_Model):
+    """Sensor model applied to the linear rendered image (radiance 1.0 = white target), in this order:
+    Gaussian blur, photon shot noise, read noise, quantisation. Every default leaves the image unchanged."""
+
+    blur_sigma_px: float = Field(default=0.0, ge=0, description="optical blur, Gaussian sigma in pixels")
+    full_well_e: float | None = Field(
+        default=None, gt=0, description="electrons collected for radiance 1.0; enables Poisson shot noise"
+    )
+    read_noise_e: float = Field(default=0.0, ge=0, description="Gaussian read noise sigma in electrons")
+    bits: int | None = Field(default=None, ge=1, le=24, description="quantise to this many bits (DN / (2^bits - 1))")
+
+    @model_validator(mode="after")
+    def _read_noise_needs_gain(self) -> SensorConfig:
+        if self.read_noise_e > 0 and self.full_well_e is None:
+            raise ValueError(
+                "read_noise_e is in electrons and needs full_well_e (electrons per unit radiance); "
+                "fix: set render.sensor.full_well_e, e.g. 20000"
+            )
+        return self
+
+    @property
+    def is_identity(self) -> bool:
+        return self.blur_sigma_px == 0 and self.full_well_e is None and self.read_noise_e == 0 and self.bits is None
+
+
+class RenderConfig(_Model):
+    """How the render stage turns the test object and the stations into images (docs/render.md)."""
+
+    spp: int = Field(default=4, ge=1, le=1024, description="samples per pixel, a power of two")
+    sampler: Literal["net", "independent"] = Field(
+        default="net",
+        description="net: per-pixel scrambled jittered Hammersley (0,m,2)-net, edge error ~1/spp; "
+        "independent: uniform random, ~1/sqrt(spp)",
+    )
+    rfilter: Literal["box"] = Field(
+        default="box", description="pixel filter: box = exact pixel-area integral (blur is the sensor model's job)"
+    )
+    roi: bool = Field(default=False, description="render only windows around the targets instead of full frames")
+    roi_margin_px: int = Field(default=8, ge=0, description="extra pixels around each target plate in ROI mode")
+    variant: Literal["auto", "cuda_ad_rgb", "llvm_ad_rgb", "scalar_rgb"] = "auto"
+    seed: int = Field(default=0, ge=0)
+    sensor: SensorConfig = SensorConfig()
+
+    @field_validator("spp")
+    @classmethod
+    def _power_of_two(cls, v: int) -> int:
+        if v & (v - 1):
+            lower = 1 << (v.bit_length() - 1)
+            raise ValueError(f"expected a power of two (the sample net needs it), e.g. {lower} or {2 * lower}")
+        return v
+
+
 class StationConfig(_Model):
     """An exposure station: projection centre and attitude.
 
@@ -189,58 +241,6 @@ class SimulationConfig(_Model):
     seed: int = Field(default=0, ge=0)
 
 
-class SensorConfig(_Model):
-    """Sensor model applied to the linear rendered image (radiance 1.0 = white target), in this order:
-    Gaussian blur, photon shot noise, read noise, quantisation. Every default leaves the image unchanged."""
-
-    blur_sigma_px: float = Field(default=0.0, ge=0, description="optical blur, Gaussian sigma in pixels")
-    full_well_e: float | None = Field(
-        default=None, gt=0, description="electrons collected for radiance 1.0; enables Poisson shot noise"
-    )
-    read_noise_e: float = Field(default=0.0, ge=0, description="Gaussian read noise sigma in electrons")
-    bits: int | None = Field(default=None, ge=1, le=24, description="quantise to this many bits (DN / (2^bits - 1))")
-
-    @model_validator(mode="after")
-    def _read_noise_needs_gain(self) -> SensorConfig:
-        if self.read_noise_e > 0 and self.full_well_e is None:
-            raise ValueError(
-                "read_noise_e is in electrons and needs full_well_e (electrons per unit radiance); "
-                "fix: set render.sensor.full_well_e, e.g. 20000"
-            )
-        return self
-
-    @property
-    def is_identity(self) -> bool:
-        return self.blur_sigma_px == 0 and self.full_well_e is None and self.read_noise_e == 0 and self.bits is None
-
-
-class RenderConfig(_Model):
-    """How the render stage turns the test object and the stations into images (docs/render.md)."""
-
-    spp: int = Field(default=4, ge=1, le=1024, description="samples per pixel, a power of two")
-    sampler: Literal["net", "independent"] = Field(
-        default="net",
-        description="net: per-pixel scrambled jittered Hammersley (0,m,2)-net, edge error ~1/spp; "
-        "independent: uniform random, ~1/sqrt(spp)",
-    )
-    rfilter: Literal["box"] = Field(
-        default="box", description="pixel filter: box = exact pixel-area integral (blur is the sensor model's job)"
-    )
-    roi: bool = Field(default=False, description="render only windows around the targets instead of full frames")
-    roi_margin_px: int = Field(default=8, ge=0, description="extra pixels around each target plate in ROI mode")
-    variant: Literal["auto", "cuda_ad_rgb", "llvm_ad_rgb", "scalar_rgb"] = "auto"
-    seed: int = Field(default=0, ge=0)
-    sensor: SensorConfig = SensorConfig()
-
-    @field_validator("spp")
-    @classmethod
-    def _power_of_two(cls, v: int) -> int:
-        if v & (v - 1):
-            lower = 1 << (v.bit_length() - 1)
-            raise ValueError(f"expected a power of two (the sample net needs it), e.g. {lower} or {2 * lower}")
-        return v
-
-
 class Config(_Model):
     """A whole run."""
 
@@ -248,8 +248,8 @@ class Config(_Model):
     image_sigma_um: float = Field(default=5.0, gt=0)
     simulation: SimulationConfig = SimulationConfig()
     test_object: TestObjectConfig = TestObjectConfig()
-    render: RenderConfig = RenderConfig()
     cameras: dict[str, CameraConfig] = Field(default_factory=dict)
+    render: RenderConfig = RenderConfig()
     cases: tuple[CaseConfig, ...]
 
     @field_validator("cameras", mode="before")

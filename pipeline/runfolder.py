@@ -71,23 +71,6 @@ def write_text(path: Path, text: str) -> None:
         raise
 
 
-@contextlib.contextmanager
-def atomic_path(path: Path, suffix: str = "") -> Iterator[Path]:
-    """A temporary path beside `path` for writers that need a file name (EXR, PNG); on success it replaces
-    `path` in one step, on any failure it is removed. `suffix` keeps an extension some writers dispatch on."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp" + suffix)
-    os.close(fd)
-    try:
-        yield Path(tmp)
-        os.chmod(tmp, 0o644)  # mkstemp makes 0600; images are for sharing
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(FileNotFoundError):
-            os.unlink(tmp)
-        raise
-
-
 def _cell(v: object) -> str:
     if isinstance(v, float):
         return "" if math.isnan(v) else f"{v:.6f}"
@@ -107,6 +90,39 @@ def write_csv(path: Path, rows: list[dict[str, object]]) -> None:
     for row in rows:
         writer.writerow([_cell(row[k]) if k in row else "" for k in header])
     write_text(path, buf.getvalue())
+
+
+@contextlib.contextmanager
+def atomic_path(path: Path, suffix: str = "") -> Iterator[Path]:
+    """A temporary path beside `path` for writers that need a file name (EXR, PNG); on success it replaces
+    `path` in one step, on any failure it is removed. `suffix` keeps an extension some writers dispatch on."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp" + suffix)
+    os.close(fd)
+    try:
+        yield Path(tmp)
+        os.chmod(tmp, 0o644)  # mkstemp makes 0600; images are for sharing
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(tmp)
+        raise
+
+
+@contextlib.contextmanager
+def fraction_bar(label: str, enabled: bool = True) -> Iterator[Callable[[float], None]]:
+    """A rich progress bar on stderr for one long item (e.g. an image); yields update(fraction_done)."""
+    if not enabled:
+        yield lambda _f: None
+        return
+    from rich.console import Console
+    from rich.progress import BarColumn, Progress, TaskProgressColumn, TextColumn, TimeElapsedColumn
+
+    columns = (TextColumn("{task.description}"), BarColumn(), TaskProgressColumn(), TimeElapsedColumn())
+    with Progress(*columns, console=Console(stderr=True), transient=False) as prog:
+        task = prog.add_task(label, total=1.0)
+        yield lambda f: prog.update(task, completed=min(max(float(f), 0.0), 1.0))
+        prog.update(task, completed=1.0)
 
 
 def versions() -> dict[str, str]:
@@ -146,19 +162,3 @@ def progress_bar(label: str, total: int, enabled: bool = True) -> Iterator[Calla
             prog.update(task, advance=1, description=f"{label} [dim]{name}[/dim]")
 
         yield advance
-
-
-@contextlib.contextmanager
-def fraction_bar(label: str, enabled: bool = True) -> Iterator[Callable[[float], None]]:
-    """A rich progress bar on stderr for one long item (e.g. an image); yields update(fraction_done)."""
-    if not enabled:
-        yield lambda _f: None
-        return
-    from rich.console import Console
-    from rich.progress import BarColumn, Progress, TaskProgressColumn, TextColumn, TimeElapsedColumn
-
-    columns = (TextColumn("{task.description}"), BarColumn(), TaskProgressColumn(), TimeElapsedColumn())
-    with Progress(*columns, console=Console(stderr=True), transient=False) as prog:
-        task = prog.add_task(label, total=1.0)
-        yield lambda f: prog.update(task, completed=min(max(float(f), 0.0), 1.0))
-        prog.update(task, completed=1.0)
