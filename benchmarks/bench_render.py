@@ -96,7 +96,9 @@ def _run_child(mode: str, case_index: int) -> None:
 def speed() -> None:
     full, roi, bare = _child("full"), _child("roi"), _child("bare")
     bare_win = _child("bare_windows")
-    print(f"case 1 station 1: {full['width_px']} x {full['height_px']} px, spp {full['spp']}, variant {full['variant']}")
+    print(
+        f"case 1 station 1: {full['width_px']} x {full['height_px']} px, spp {full['spp']}, variant {full['variant']}"
+    )
     print(f"{'mode':<26}{'s / image':>10}{'Msamples/s':>12}{'peak GB':>9}{'ratio':>8}   notes")
     for name, r, ref in (("full frame (stage)", full, bare), ("ROI (stage)", roi, bare_win)):
         ratio = r["seconds"] / ref["seconds"]
@@ -136,7 +138,10 @@ def spp_table() -> None:
                 secs += res.seconds_render
                 pix += res.image.size
             e = np.concatenate(errs)
-            print(f"{spp:>3}  {sampler:<12}{np.sqrt((e**2).mean()):>8.4f}{np.abs(e).max():>10.4f}{secs / pix * 1e6:>12.3f}")
+            print(
+                f"{spp:>3}  {sampler:<12}{np.sqrt((e**2).mean()):>8.4f}{np.abs(e).max():>10.4f}"
+                f"{secs / pix * 1e6:>12.3f}"
+            )
 
 
 def pitch_table() -> None:
@@ -172,7 +177,8 @@ def pitch_table() -> None:
         _c, nids, _r = detector.detectMarkers(R.display_png(noisy))
         nfound = set() if nids is None else set(int(i) for i in nids.ravel())
         scale = 45.0 / 100.0 * pitch  # mm on the object per pixel
-        print(f"{pitch:>8.1f}{100.0 / scale:>16.1f}{30.0 / scale:>15.2f}{len(set(found) & expected):>8}/{len(expected):<3}"
+        print(f"{pitch:>8.1f}{100.0 / scale:>16.1f}{30.0 / scale:>15.2f}"
+              f"{len(set(found) & expected):>8}/{len(expected):<3}"
               f"{len(set(found) - expected):>6}{len(nfound & expected):>13}/{len(expected):<3}"
               f"{(117 / (pitch * 1e-3)) ** 2 / 1e6:>16.0f}")  # fmt: skip
 

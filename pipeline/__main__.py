@@ -42,7 +42,9 @@ def main(argv: list[str] | None = None) -> int:
         elif args.stage == "render":
             from . import render
 
-            run_dir = render.main(args.config, args.out, args.overwrite, args.roi, args.case, show_progress=not args.quiet)
+            run_dir = render.main(
+                args.config, args.out, args.overwrite, args.roi, args.case, show_progress=not args.quiet
+            )
             print(f"wrote {run_dir}/cases/<case>/<exposure>/image.exr, image.png, truth.csv")
     except PipelineError as exc:
         print(f"error: {exc}", file=sys.stderr)

@@ -56,7 +56,7 @@ def _pcg(v):
     return (word >> 22) ^ word
 
 
-def _undistorted_position(fx, fy, film: "FilmGeometry", dist: Distortion):
+def _undistorted_position(fx, fy, film: FilmGeometry, dist: Distortion):
     """Film fractions of an imaged sample position -> film fractions of the pinhole ray that lands there."""
     u = fx * film.width_px + MITSUBA_TO_OPENCV_PX  # OpenCV pixel of the sample
     v = fy * film.height_px + MITSUBA_TO_OPENCV_PX
@@ -349,6 +349,7 @@ class Renderer:
         mesh = mi.Mesh(name, len(vertices_m), len(faces), props=props, has_vertex_normals=False,
                        has_vertex_texcoords=uv is not None)  # fmt: skip
         params = mi.traverse(mesh)
+
         # the buffers' own types: Dr.Jit arrays in JIT variants, dynamic scalar arrays in scalar_rgb
         def put(key: str, values: np.ndarray, dtype) -> None:
             params[key] = type(params[key])(np.ascontiguousarray(values, dtype=dtype).ravel())
@@ -363,7 +364,9 @@ class Renderer:
     def _quads(self, ab_min: np.ndarray, ab_max: np.ndarray, dy_m: float) -> tuple[np.ndarray, np.ndarray]:
         """World vertices (4N, 3) and faces (2N, 3) of one rectangle per target, facing the stations (+Y)."""
         p = self.obj.points_m
-        corners = np.array([[ab_min[0], ab_min[1]], [ab_max[0], ab_min[1]], [ab_max[0], ab_max[1]], [ab_min[0], ab_max[1]]])
+        corners = np.array(
+            [[ab_min[0], ab_min[1]], [ab_max[0], ab_min[1]], [ab_max[0], ab_max[1]], [ab_min[0], ab_max[1]]]
+        )
         v_obj = _plate_points_m(p, corners, dy_m).reshape(-1, 3)
         v_world = v_obj @ WORLD_FROM_OBJECT.T
         base = 4 * np.arange(len(p))[:, None]
@@ -394,8 +397,9 @@ class Renderer:
         texels = np.ascontiguousarray(np.flipud(blk + (white - blk) * atlas)[:, :, None], dtype=np.float32)
         props = mi.Properties()
         props["bsdf"] = black
-        props["emitter"] = mi.load_dict({"type": "area", "radiance": {
-            "type": "bitmap", "bitmap": mi.Bitmap(texels), "raw": True, "filter_type": "nearest", "wrap_mode": "clamp"}})  # fmt: skip
+        texture = {"type": "bitmap", "bitmap": mi.Bitmap(texels), "raw": True, "filter_type": "nearest",
+                   "wrap_mode": "clamp"}  # fmt: skip
+        props["emitter"] = mi.load_dict({"type": "area", "radiance": texture})
         shapes["markers"] = self._mesh("markers", v, f, uv, props)
         # discs: analytic, radius exact, centred on the target point, normal towards the stations
         disk_from_local = np.column_stack([[1.0, 0, 0], [0, 0, 1.0], [0, -1.0, 0]]) * lay.disc_radius_m
@@ -693,7 +697,9 @@ def render_exposure_to(folder: Path, renderer: Renderer, exposure: Exposure, see
     write_png(folder / "image.png", res.image)
     runfolder.write_csv(folder / "truth.csv", truth_rows(res.truth))
     if res.windows:
-        rows = [{"target_id": t, "x0_px": x, "y0_px": y, "width_px": w, "height_px": h} for x, y, w, h, t in res.windows]
+        rows = [
+            {"target_id": t, "x0_px": x, "y0_px": y, "width_px": w, "height_px": h} for x, y, w, h, t in res.windows
+        ]
         runfolder.write_csv(folder / "roi_windows.csv", rows)
     film: FilmGeometry = res.extra["film"]
     record = {
@@ -773,7 +779,17 @@ def main(
             render_exposure_to(folder, renderer, exposure, exposure_seed(config, ci, ei), roi, digest, progress)
     runfolder.write_text(
         run_dir / "render.json",
-        json.dumps({"variant": renderer.variant, "libllvm": renderer.choice.libllvm, "tried": renderer.choice.tried,
-                    "roi": roi, "exposures": 2 * len(selected), "rendered": len(todo)}, indent=2) + "\n",  # fmt: skip
+        json.dumps(
+            {
+                "variant": renderer.variant,
+                "libllvm": renderer.choice.libllvm,
+                "tried": renderer.choice.tried,
+                "roi": roi,
+                "exposures": 2 * len(selected),
+                "rendered": len(todo),
+            },
+            indent=2,
+        )
+        + "\n",  # fmt: skip
     )
     return run_dir

@@ -36,7 +36,9 @@ def scene_description(path: str | Path = SCENE_FILE) -> dict:
     """The parsed scene description (integrator, radiances, plate layout in units of d)."""
     path = Path(path)
     if not path.is_file():
-        raise ConfigError(f"{path}: expected the scene description, found nothing; fix: restore scenes/three_plane.yaml")
+        raise ConfigError(
+            f"{path}: expected the scene description, found nothing; fix: restore scenes/three_plane.yaml"
+        )
     return yaml.safe_load(path.read_text(encoding="utf-8"))
 
 

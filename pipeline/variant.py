@@ -21,10 +21,7 @@ import sys
 from dataclasses import dataclass
 from functools import lru_cache
 
-LLVM_FIX = (
-    "fix: apt-get install -y libllvm19 and export "
-    "DRJIT_LIBLLVM_PATH=/usr/lib/x86_64-linux-gnu/libLLVM-19.so"
-)
+LLVM_FIX = "fix: apt-get install -y libllvm19 and export DRJIT_LIBLLVM_PATH=/usr/lib/x86_64-linux-gnu/libLLVM-19.so"
 
 # Where Debian/Ubuntu and the LLVM apt repository put the shared library.
 _LLVM_GLOBS = (
@@ -137,9 +134,7 @@ def choose_variant(requested: str = "auto") -> VariantChoice:
         # keep the bad library away from this process's Dr.Jit as well
         os.environ.pop("DRJIT_LIBLLVM_PATH", None)
     found = explicit if explicit else (", ".join(os.path.basename(c) for c in candidates) or "none")
-    warning = (
-        f"warning: no usable libLLVM (tried: {found}); rendering with scalar_rgb, 6-10x slower; {LLVM_FIX}"
-    )
+    warning = f"warning: no usable libLLVM (tried: {found}); rendering with scalar_rgb, 6-10x slower; {LLVM_FIX}"
     return VariantChoice("scalar_rgb", None, warning, tuple(tried))
 
 

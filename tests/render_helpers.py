@@ -50,7 +50,10 @@ def tiny_config(
                 "camera": "tiny",
                 "stations": [
                     {"position_m": [station_xz[0], distance_m, station_xz[1]], "rotation_deg": list(rotation_deg)},
-                    {"position_m": [station_xz[0] + 0.5, distance_m, station_xz[1]], "rotation_deg": list(rotation_deg)},
+                    {
+                        "position_m": [station_xz[0] + 0.5, distance_m, station_xz[1]],
+                        "rotation_deg": list(rotation_deg),
+                    },
                 ],
             }
         ],
@@ -77,9 +80,9 @@ def dump_on_failure(tmp_path: Path, **images: np.ndarray):
     try:
         yield
     except AssertionError:
-        from pipeline.render import display_png
-
         import cv2
+
+        from pipeline.render import display_png
 
         for name, img in images.items():
             np.save(tmp_path / f"{name}.npy", img)

@@ -52,7 +52,9 @@ def test_roi_gives_the_same_target_pixels_as_full_frame(variant, tmp_path):
 
 
 def test_same_seed_same_variant_is_bitwise_identical_and_seeds_differ():
-    cfg = tiny_config(spp=4, render={"sensor": {"full_well_e": 5000, "read_noise_e": 5, "bits": 12, "blur_sigma_px": 0.7}})
+    cfg = tiny_config(
+        spp=4, render={"sensor": {"full_well_e": 5000, "read_noise_e": 5, "bits": 12, "blur_sigma_px": 0.7}}
+    )
     _, a = _render(cfg, seed=7)
     _, b = _render(cfg, seed=7)
     _, c = _render(cfg, seed=8)
@@ -204,7 +206,17 @@ def test_cli_render_subcommand(tmp_path):
     cfg_path = tmp_path / "tiny.yaml"
     cfg_path.write_text(yaml.safe_dump(tiny_config(spp=1).model_dump(mode="json")))
     env = dict(os.environ, PYTHONPATH=str(REPO))
-    cmd = [sys.executable, "-m", "pipeline", "render", str(cfg_path), "--out", str(tmp_path / "run"), "--roi", "--quiet"]
+    cmd = [
+        sys.executable,
+        "-m",
+        "pipeline",
+        "render",
+        str(cfg_path),
+        "--out",
+        str(tmp_path / "run"),
+        "--roi",
+        "--quiet",
+    ]
     proc = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr
     assert (tmp_path / "run" / "cases" / "t" / "station2" / "roi_windows.csv").is_file()
