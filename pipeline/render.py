@@ -28,7 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .config import CameraConfig, Config, RenderConfig, SensorConfig
+from .config import CameraConfig, Config, Distortion, RenderConfig, SensorConfig
 from .errors import ConfigError, PipelineError
 from .geometry import Exposure, TestObject, build_test_object, case_exposures, in_format, project_film_mm
 from .targets import SCENE_FILE, PlateLayout, marker_atlas, occlusion, plate_layout, scene_description
@@ -54,6 +54,15 @@ def _pcg(v):
     state = v * 747796405 + 2891336453
     word = ((state >> ((state >> 28) + 4)) ^ state) * 277803737
     return (word >> 22) ^ word
+
+
+def _undistorted_position(fx, fy, film: FilmGeometry, dist: Distortion):
+    """Film fractions of an imaged sample position -> film fractions of the pinhole ray that lands there."""
+    u = fx * film.width_px + MITSUBA_TO_OPENCV_PX  # OpenCV pixel of the sample
+    v = fy * film.height_px + MITSUBA_TO_OPENCV_PX
+    x, z = undistort_film_mm((u - film.cx_px) * film.pitch_mm, (film.cy_px - v) * film.pitch_mm, dist)
+    u_ideal, v_ideal = film.cx_px + x / film.pitch_mm, film.cy_px - z / film.pitch_mm
+    return (u_ideal - MITSUBA_TO_OPENCV_PX) / film.width_px, (v_ideal - MITSUBA_TO_OPENCV_PX) / film.height_px
 
 
 def _bit_reverse(i: int, bits: int) -> int:
@@ -132,13 +141,41 @@ def sensor_fields(camera: CameraConfig, film: FilmGeometry) -> dict:
     }
 
 
-def check_camera(camera: CameraConfig) -> None:
+def has_distortion(camera: CameraConfig) -> bool:
     d = camera.distortion
-    if any(v != 0 for v in (d.k1, d.k2, d.k3, d.p1, d.p2)):
+    return any(v != 0 for v in (d.k1, d.k2, d.k3, d.p1, d.p2))
+
+
+def distort_film_mm(x, z, dist: Distortion):
+    """Brown–Conrady on film coordinates in mm from the principal point, ideal (pinhole) -> imaged:
+    x_d = x (1 + k1 r² + k2 r⁴ + k3 r⁶) + 2 p1 x z + p2 (r² + 2 x²), z_d = z (1 + ...) + p1 (r² + 2 z²) + 2 p2 x z,
+    r² = x² + z² in mm² (k1 in mm⁻², k2 in mm⁻⁴, k3 in mm⁻⁶, p in mm⁻¹; OpenCV's form with z as its y).
+    Written with + - * only, so it runs on numpy and Dr.Jit arrays alike."""
+    r2 = x * x + z * z
+    radial = 1.0 + r2 * (dist.k1 + r2 * (dist.k2 + r2 * dist.k3))
+    xd = x * radial + 2.0 * dist.p1 * x * z + dist.p2 * (r2 + 2.0 * x * x)
+    zd = z * radial + dist.p1 * (r2 + 2.0 * z * z) + 2.0 * dist.p2 * x * z
+    return xd, zd
+
+
+def undistort_film_mm(xd, zd, dist: Distortion, iterations: int = 12):
+    """Inverse of `distort_film_mm` by fixed-point iteration (converges for the mild distortion of metric
+    cameras; `test_distortion_round_trip` pins the residual). numpy or Dr.Jit arrays."""
+    x, z = xd, zd
+    for _ in range(iterations):
+        r2 = x * x + z * z
+        radial = 1.0 + r2 * (dist.k1 + r2 * (dist.k2 + r2 * dist.k3))
+        x = (xd - 2.0 * dist.p1 * x * z - dist.p2 * (r2 + 2.0 * x * x)) / radial
+        z = (zd - dist.p1 * (r2 + 2.0 * z * z) - 2.0 * dist.p2 * x * z) / radial
+    return x, z
+
+
+def check_camera(camera: CameraConfig, variant: str) -> None:
+    if has_distortion(camera) and variant == "scalar_rgb":
         raise ConfigError(
-            f"cameras.{camera.name}.distortion: expected all zero for rendering, found {d.model_dump()}; "
-            "the render stage's pinhole sensor has no lens distortion yet (docs/render.md, 'Not done'); "
-            "fix: set the coefficients to 0 for renders"
+            f"cameras.{camera.name}.distortion: expected all zero with scalar_rgb, found "
+            f"{camera.distortion.model_dump()}; lens distortion is rendered by the JIT tracer only (mi.render's "
+            "sensor is a pure pinhole); fix: install libLLVM 19 (see docs/render.md) or set the coefficients to 0"
         )
 
 
@@ -167,15 +204,18 @@ def _plate_points_m(points_m: np.ndarray, ab_m: np.ndarray, dy_m: float = 0.0) -
 
 
 def project_px(exposure: Exposure, film: FilmGeometry, points_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(N, 3) object points -> (N, 2) OpenCV pixels and (N,) depth in metres (positive in front)."""
+    """(N, 3) object points -> (N, 2) OpenCV pixels (lens distortion included) and (N,) depth in metres."""
     film_mm, depth_m = project_film_mm(exposure, points_m)
+    if has_distortion(exposure.camera):
+        film_mm = np.column_stack(distort_film_mm(film_mm[:, 0], film_mm[:, 1], exposure.camera.distortion))
     return film.pixel_from_film(film_mm), depth_m
 
 
 def truth_table(obj: TestObject, exposure: Exposure, film: FilmGeometry, layout: PlateLayout) -> dict[str, np.ndarray]:
     """Per target (N,) columns of truth.csv (TRUTH_COLUMNS).
 
-    u_px, v_px: the pinhole projection of the target point (the disc centre), OpenCV convention.
+    u_px, v_px: the projection of the target point (the disc centre), lens distortion included, OpenCV
+    convention.
     in_image: the whole disc and marker quiet zone project inside the image, in front of the camera.
     disc_occluded / marker_occluded: a nearer plate hides some of it (exact, `targets.occlusion`).
     visible = in_image and neither occluded: the targets a detector must find and identify.
@@ -309,22 +349,29 @@ class Renderer:
         mesh = mi.Mesh(name, len(vertices_m), len(faces), props=props, has_vertex_normals=False,
                        has_vertex_texcoords=uv is not None)  # fmt: skip
         params = mi.traverse(mesh)
-        params["vertex_positions"] = mi.Float(np.ascontiguousarray(vertices_m, dtype=np.float32).ravel())
-        params["faces"] = mi.UInt32(np.ascontiguousarray(faces, dtype=np.uint32).ravel())
+
+        # the buffers' own types: Dr.Jit arrays in JIT variants, dynamic scalar arrays in scalar_rgb
+        def put(key: str, values: np.ndarray, dtype) -> None:
+            params[key] = type(params[key])(np.ascontiguousarray(values, dtype=dtype).ravel())
+
+        put("vertex_positions", vertices_m, np.float32)
+        put("faces", faces, np.uint32)
         if uv is not None:
-            params["vertex_texcoords"] = mi.Float(np.ascontiguousarray(uv, dtype=np.float32).ravel())
+            put("vertex_texcoords", uv, np.float32)
         params.update()
         return mesh
 
     def _quads(self, ab_min: np.ndarray, ab_max: np.ndarray, dy_m: float) -> tuple[np.ndarray, np.ndarray]:
         """World vertices (4N, 3) and faces (2N, 3) of one rectangle per target, facing the stations (+Y)."""
         p = self.obj.points_m
-        corners = np.array([[ab_min[0], ab_min[1]], [ab_max[0], ab_min[1]], [ab_max[0], ab_max[1]], [ab_min[0], ab_max[1]]])
+        corners = np.array(
+            [[ab_min[0], ab_min[1]], [ab_max[0], ab_min[1]], [ab_max[0], ab_max[1]], [ab_min[0], ab_max[1]]]
+        )
         v_obj = _plate_points_m(p, corners, dy_m).reshape(-1, 3)
         v_world = v_obj @ WORLD_FROM_OBJECT.T
         base = 4 * np.arange(len(p))[:, None]
-        # counter-clockwise seen from +Y object (-y world): the normal faces the stations
-        faces = np.concatenate([base + [0, 2, 1], base + [0, 3, 2]])
+        # (v1 - v0) x (v2 - v0) points along -y world = +Y object: front faces (which emit) face the stations
+        faces = np.concatenate([base + [0, 1, 2], base + [0, 2, 3]])
         return v_world, faces
 
     def _build_shapes(self) -> dict:
@@ -350,8 +397,9 @@ class Renderer:
         texels = np.ascontiguousarray(np.flipud(blk + (white - blk) * atlas)[:, :, None], dtype=np.float32)
         props = mi.Properties()
         props["bsdf"] = black
-        props["emitter"] = mi.load_dict({"type": "area", "radiance": {
-            "type": "bitmap", "bitmap": mi.Bitmap(texels), "raw": True, "filter_type": "nearest", "wrap_mode": "clamp"}})  # fmt: skip
+        texture = {"type": "bitmap", "bitmap": mi.Bitmap(texels), "raw": True, "filter_type": "nearest",
+                   "wrap_mode": "clamp"}  # fmt: skip
+        props["emitter"] = mi.load_dict({"type": "area", "radiance": texture})
         shapes["markers"] = self._mesh("markers", v, f, uv, props)
         # discs: analytic, radius exact, centred on the target point, normal towards the stations
         disk_from_local = np.column_stack([[1.0, 0, 0], [0, 0, 1.0], [0, -1.0, 0]]) * lay.disc_radius_m
@@ -388,8 +436,9 @@ class Renderer:
 
     def aim(self, exposure: Exposure, film: FilmGeometry):
         """The scene of the exposure's camera with the sensor at its station. Returns (scene, params)."""
-        check_camera(exposure.camera)
+        check_camera(exposure.camera, self.variant)
         scene, params = self.scene(exposure.camera, film)
+        self._camera = exposure.camera
         m = np.eye(4)
         m[:3, :3] = mitsuba_to_world(exposure.cam_from_object)
         m[:3, 3] = WORLD_FROM_OBJECT @ exposure.position_m
@@ -457,7 +506,10 @@ class Renderer:
         scr_y = _pcg(key ^ u32(0xB5297A4D)) & (spp - 1)
         col = f32(p % film.width_px)
         row = f32(p // film.width_px)
-        sensor = scene.sensor() if hasattr(scene, "sensor") else scene.sensors()[0]
+        sensor = scene.sensors()[0]
+        dist = film_camera = None
+        if has_distortion(self._camera):
+            dist, film_camera = self._camera.distortion, film
         to_unit = 1.0 / 16777216.0  # 24 random bits -> [0, 1)
         total = np.zeros(len(pixel_index), dtype=np.float64)
         for g0 in range(0, spp, UNROLL):
@@ -471,6 +523,8 @@ class Renderer:
                     fy = (row + (f32(scr_y ^ _bit_reverse(j, bits)) + jy) / spp) / film.height_px
                 else:  # independent
                     fx, fy = (col + jx) / film.width_px, (row + jy) / film.height_px
+                if dist is not None:
+                    fx, fy = _undistorted_position(fx, fy, film_camera, dist)
                 ray, weight = sensor.sample_ray(0.0, 0.5, mi.Point2f(fx, fy), mi.Point2f(0.5, 0.5))
                 # What the path integrator with max_depth 1 computes, without its unused machinery: the
                 # radiance of the first surface hit (only emitters are bright; nothing is lit).
@@ -594,10 +648,13 @@ def read_exr(path: str | Path) -> np.ndarray:
 
 
 def display_png(image: np.ndarray) -> np.ndarray:
-    """(H, W) uint8 sRGB-encoded view of a linear image clipped to [0, 1] (for eyes, not for measurement)."""
-    x = np.clip(image, 0.0, 1.0)
-    srgb = np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.power(x, 1 / 2.4) - 0.055)
-    return np.round(srgb * 255).astype(np.uint8)
+    """(H, W) uint8 sRGB-encoded view of a linear image clipped to [0, 1] (for eyes, not for measurement).
+    A 16-bit lookup table keeps this fast on 137-Mpixel frames."""
+    x = np.linspace(0.0, 1.0, 65536)
+    lut = np.round(255 * np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.power(x, 1 / 2.4) - 0.055)).astype(np.uint8)
+    idx = np.empty(image.shape, dtype=np.uint16)
+    np.multiply(np.clip(image, 0.0, 1.0), 65535.0, out=idx, casting="unsafe")
+    return lut[idx]
 
 
 def write_png(path: Path, image: np.ndarray) -> None:
@@ -640,7 +697,9 @@ def render_exposure_to(folder: Path, renderer: Renderer, exposure: Exposure, see
     write_png(folder / "image.png", res.image)
     runfolder.write_csv(folder / "truth.csv", truth_rows(res.truth))
     if res.windows:
-        rows = [{"target_id": t, "x0_px": x, "y0_px": y, "width_px": w, "height_px": h} for x, y, w, h, t in res.windows]
+        rows = [
+            {"target_id": t, "x0_px": x, "y0_px": y, "width_px": w, "height_px": h} for x, y, w, h, t in res.windows
+        ]
         runfolder.write_csv(folder / "roi_windows.csv", rows)
     film: FilmGeometry = res.extra["film"]
     record = {
@@ -720,7 +779,17 @@ def main(
             render_exposure_to(folder, renderer, exposure, exposure_seed(config, ci, ei), roi, digest, progress)
     runfolder.write_text(
         run_dir / "render.json",
-        json.dumps({"variant": renderer.variant, "libllvm": renderer.choice.libllvm, "tried": renderer.choice.tried,
-                    "roi": roi, "exposures": 2 * len(selected), "rendered": len(todo)}, indent=2) + "\n",  # fmt: skip
+        json.dumps(
+            {
+                "variant": renderer.variant,
+                "libllvm": renderer.choice.libllvm,
+                "tried": renderer.choice.tried,
+                "roi": roi,
+                "exposures": 2 * len(selected),
+                "rendered": len(todo),
+            },
+            indent=2,
+        )
+        + "\n",  # fmt: skip
     )
     return run_dir

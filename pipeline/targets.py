@@ -1,4 +1,4 @@
-"""Target plate design: the one place that says what a target looks like. Pure numpy (+ cv2.aruco for codes).
+r"""Target plate design: the one place that says what a target looks like. Pure numpy (+ cv2.aruco for codes).
 
 Each target of the test object is a separate flat plate in its plane Y = const, facing the stations (+Y):
 
@@ -36,7 +36,9 @@ def scene_description(path: str | Path = SCENE_FILE) -> dict:
     """The parsed scene description (integrator, radiances, plate layout in units of d)."""
     path = Path(path)
     if not path.is_file():
-        raise ConfigError(f"{path}: expected the scene description, found nothing; fix: restore scenes/three_plane.yaml")
+        raise ConfigError(
+            f"{path}: expected the scene description, found nothing; fix: restore scenes/three_plane.yaml"
+        )
     return yaml.safe_load(path.read_text(encoding="utf-8"))
 
 
