@@ -31,6 +31,15 @@ def _parser() -> argparse.ArgumentParser:
     d.add_argument("--out", required=True, help="run folder holding the renders (cases/<case>/<exposure>/image.exr)")
     d.add_argument("--case", action="append", default=None, help="only this case (repeatable)")
     d.add_argument("--quiet", action="store_true", help="no progress bar")
+
+    rn = sub.add_parser("run", help="predict, render, detect, triangulate, compare and report every case")
+    rn.add_argument("config", help="YAML config, e.g. configs/quick.yaml")
+    rn.add_argument("--out", default=None, help="run folder (default: a new folder under outputs/); an existing "
+                   "run of the same config is resumed")  # fmt: skip
+    rn.add_argument("--workers", type=int, default=1, help="cases run at once in local processes (default 1)")
+    rn.add_argument("--scheduler", default=None, help="Dask scheduler address (tcp://host:port): run the cases there")
+    rn.add_argument("--overwrite", action="store_true", help="discard the run in --out and start again")
+    rn.add_argument("--quiet", action="store_true", help="no progress bars")
     return parser
 
 
@@ -56,6 +65,14 @@ def main(argv: list[str] | None = None) -> int:
 
             run_dir = detect.main(args.config, args.out, cases=args.case, show_progress=not args.quiet)
             print(f"wrote detections.csv per exposure, {run_dir}/detect_summary.csv and {run_dir}/detect_report.md")
+        elif args.stage == "run":
+            from . import run
+
+            if args.workers < 1:
+                raise PipelineError(f"--workers: expected a positive integer, found {args.workers}")
+            run_dir = run.main(args.config, args.out, args.workers, args.scheduler, args.overwrite,
+                               show_progress=not args.quiet)  # fmt: skip
+            print(f"wrote {run_dir}/comparison.csv, {run_dir}/report.md and {run_dir}/report.html")
     except PipelineError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

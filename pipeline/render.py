@@ -302,6 +302,33 @@ def apply_sensor(image: np.ndarray, sensor: SensorConfig, rng: np.random.Generat
     return out.astype(np.float32)
 
 
+def sensor_image(linear: np.ndarray, sensor: SensorConfig, rng: np.random.Generator, windows=None) -> np.ndarray:
+    """The sensor model on a rendered image: the whole frame, or in ROI mode each rendered window alone (only
+    rendered pixels carry signal and noise; the rest of an ROI image stays 0)."""
+    if not windows:
+        return apply_sensor(linear, sensor, rng)
+    image = linear.copy()
+    for x0, y0, w, h, _ in windows:
+        image[y0 : y0 + h, x0 : x0 + w] = apply_sensor(linear[y0 : y0 + h, x0 : x0 + w], sensor, rng)
+    return image
+
+
+def sensor_realisation(folder: Path, config: Config, case_index: int, exposure_index: int, k: int) -> np.ndarray:
+    """Sensor-noise realisation k >= 1 of an exposure rendered into `folder`, from its noise-free linear.exr
+    (the sensor model is post-processing, so repetitions need no new render). Seeded from render.seed, the
+    exposure and k; realisation 0 is image.exr itself."""
+    windows = []
+    roi_csv = folder / "roi_windows.csv"
+    if roi_csv.is_file():
+        import csv
+
+        with open(roi_csv, newline="", encoding="utf-8") as fh:
+            cols = ("x0_px", "y0_px", "width_px", "height_px", "target_id")
+            windows = [tuple(int(r[c]) for c in cols) for r in csv.DictReader(fh)]
+    seed = np.random.SeedSequence(config.render.seed, spawn_key=(case_index, exposure_index, k))
+    return sensor_image(read_exr(folder / "linear.exr"), config.render.sensor, np.random.default_rng(seed), windows)
+
+
 # ---------------------------------------------------------------------------------------------- renderer
 
 
@@ -562,17 +589,13 @@ class Renderer:
         mitsuba_seed, noise_seed = seed_seq.spawn(2)
         seed = int(mitsuba_seed.generate_state(1, dtype=np.uint32)[0] >> 1)  # < 2^31, leaves room for windows
         windows = roi_windows(self.obj, exposure, film, self.layout, rc.roi_margin_px) if roi else None
-        image, seconds, samples = self.render_linear(exposure, film, seed, windows, progress)
+        linear, seconds, samples = self.render_linear(exposure, film, seed, windows, progress)
+        image = linear
         if not rc.sensor.is_identity:
-            rng = np.random.default_rng(noise_seed)
-            if windows is None:
-                image = apply_sensor(image, rc.sensor, rng)
-            else:
-                # only rendered pixels carry signal and noise; the rest of an ROI image stays 0
-                for x0, y0, w, h, _ in windows:
-                    image[y0 : y0 + h, x0 : x0 + w] = apply_sensor(image[y0 : y0 + h, x0 : x0 + w], rc.sensor, rng)
+            image = sensor_image(linear, rc.sensor, np.random.default_rng(noise_seed), windows)
         truth = truth_table(self.obj, exposure, film, self.layout)
-        return RenderResult(image, truth, windows or [], seconds, samples, {"film": film, "seed": seed})
+        extra = {"film": film, "seed": seed, "linear": linear}
+        return RenderResult(image, truth, windows or [], seconds, samples, extra)
 
 
 def exposure_seed(config: Config, case_index: int, exposure_index: int) -> np.random.SeedSequence:
@@ -694,6 +717,9 @@ def render_exposure_to(folder: Path, renderer: Renderer, exposure: Exposure, see
     res = renderer.render(exposure, seed_seq, roi=roi, progress=progress)
     t1 = time.perf_counter()
     write_exr(folder / "image.exr", res.image)
+    if res.image is not res.extra["linear"]:
+        # the noise-free render, from which the run stage draws further sensor-noise realisations
+        write_exr(folder / "linear.exr", res.extra["linear"])
     write_png(folder / "image.png", res.image)
     runfolder.write_csv(folder / "truth.csv", truth_rows(res.truth))
     if res.windows:

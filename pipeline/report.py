@@ -429,8 +429,8 @@ def markdown_to_html(markdown: str, images: dict[str, bytes], title: str) -> str
             i -= 1
             body.append("<ul>" + "".join(f"<li>{inline(t)}</li>" for t in items) + "</ul>")
         elif line.startswith("!["):
-            caption = line[2 : line.index("]")]
-            name = line[line.index("(") + 1 : -1].removeprefix("figures/")
+            caption, _, target = line[2:].rpartition("](")
+            name = target.removesuffix(")").removeprefix("figures/")
             data = base64.b64encode(images[name]).decode("ascii")
             body.append(
                 f'<figure><img alt="{html.escape(caption)}" src="data:image/png;base64,{data}">'

@@ -57,32 +57,15 @@ def prepare(out_dir: str | Path | None, stem: str, overwrite: bool = False) -> P
     return path
 
 
-def write_text(path: Path, text: str) -> None:
-    """Write a file atomically: a crash leaves the old file or the new one, never half of either."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8", newline="") as fh:
-            fh.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(FileNotFoundError):
-            os.unlink(tmp)
-        raise
-
-
 def write_bytes(path: Path, data: bytes) -> None:
-    """Binary twin of write_text (atomic)."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(FileNotFoundError):
-            os.unlink(tmp)
-        raise
+    """Write a file atomically: a crash leaves the old file or the new one, never half of either."""
+    with atomic_path(path) as tmp:
+        tmp.write_bytes(data)
+
+
+def write_text(path: Path, text: str) -> None:
+    """Atomic UTF-8 text (see write_bytes)."""
+    write_bytes(path, text.encode("utf-8"))
 
 
 def _cell(v: object) -> str:

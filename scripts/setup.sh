@@ -1,9 +1,29 @@
 #!/usr/bin/env bash
-# Idempotent set-up: a virtual environment in .venv with the package and its test tools.
-# Usage: bash scripts/setup.sh        (from the repository root or anywhere)
+# Idempotent set-up: system libraries (as root, from Debian's registry) and a virtual environment in .venv with
+# the package and its test tools. Usage: bash scripts/setup.sh   (from anywhere)
+#
+# System packages, installed when this runs as root with apt-get (skipped with a note otherwise):
+#   libllvm19  Dr.Jit's LLVM backend (Mitsuba's fast CPU variant). Without it the render stage falls back to
+#              the scalar variant, 6-10x slower; LLVM 15, which Debian 12 ships, aborts the process.
+#   chromium   the test that opens the HTML report in a real browser.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PY=${PYTHON:-python3}
+
+need=()
+[ -e /usr/lib/x86_64-linux-gnu/libLLVM-19.so ] || [ -e /usr/lib/aarch64-linux-gnu/libLLVM-19.so ] || need+=(libllvm19)
+command -v chromium >/dev/null 2>&1 || need+=(chromium)
+if [ ${#need[@]} -gt 0 ]; then
+    if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then
+        echo "set-up: installing ${need[*]} (apt-get)"
+        export DEBIAN_FRONTEND=noninteractive
+        apt-get update -qq
+        apt-get install -y -qq --no-install-recommends "${need[@]}" >/dev/null
+    else
+        echo "set-up: not root or no apt-get; install ${need[*]} yourself (see the comments in scripts/setup.sh)"
+    fi
+fi
+
 if [ ! -x .venv/bin/python ]; then
     "$PY" -m venv .venv
 fi

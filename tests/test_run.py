@@ -1,0 +1,185 @@
+"""The closed loop, `python -m pipeline run`: the quick config end to end, resume after a kill, a failing case,
+the Dask path, and the HTML report in a real browser."""
+
+import csv
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from .conftest import REPO
+
+QUICK = REPO / "configs" / "quick.yaml"
+
+TINY = {
+    "name": "tiny",
+    "simulation": {"trials": 200, "seed": 1},
+    "compare": {"comparator_repetitions": 3},
+    "cameras": {"small": {"principal_distance_mm": 64, "format_mm": [36, 24], "pixel_pitch_um": 30}},
+    "cases": [
+        {"name": "good", "camera": "small",
+         "stations": [{"position_m": [11.4, 8, 1]}, {"position_m": [12.0, 8, 1]}]},
+        # looking away from the object: nothing to detect, so the case fails in the compare stage
+        {"name": "blind", "camera": "small",
+         "stations": [{"position_m": [11.4, 8, 1], "rotation_deg": [0, 180, 0]},
+                      {"position_m": [12.0, 8, 1], "rotation_deg": [0, 180, 0]}]},
+    ],
+}  # fmt: skip
+
+
+def _rows(path: Path) -> list[dict[str, str]]:
+    with open(path, newline="") as fh:
+        return list(csv.DictReader(fh))
+
+
+def _cmd(config: Path, out: Path, *extra: str) -> list[str]:
+    return [sys.executable, "-m", "pipeline", "run", str(config), "--out", str(out), "--quiet", *extra]
+
+
+@pytest.fixture(scope="module")
+def quick_run(tmp_path_factory):
+    """The quick config, killed once after its first case rendered, then resumed to the end."""
+    out = tmp_path_factory.mktemp("quick") / "run"
+    proc = subprocess.Popen(_cmd(QUICK, out), cwd=REPO, start_new_session=True,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)  # fmt: skip
+    stamp = out / "cases" / "7" / "stages" / "render.json"
+    deadline = time.time() + 600
+    while not stamp.is_file() and proc.poll() is None and time.time() < deadline:
+        time.sleep(0.2)
+    assert stamp.is_file(), proc.stderr.read().decode() if proc.poll() is not None else "no render stamp in time"
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait()
+    renders = {p: p.stat().st_mtime_ns for p in (out / "cases" / "7").glob("station*/image.exr")}
+    assert len(renders) == 2
+    assert not (out / "comparison.csv").exists()
+    done = subprocess.run(_cmd(QUICK, out), cwd=REPO, capture_output=True, text=True, timeout=900)
+    assert done.returncode == 0, done.stderr
+    return out, renders
+
+
+def test_resume_after_a_killed_run_keeps_the_finished_renders(quick_run):
+    out, renders = quick_run
+    for path, mtime in renders.items():
+        assert path.stat().st_mtime_ns == mtime, f"{path} was rendered again"
+    assert not list(out.rglob("*.tmp*")), "a killed write left a temporary file"
+
+
+def test_quick_run_end_to_end(quick_run):
+    out, _ = quick_run
+    rows = {r["case"]: r for r in _rows(out / "comparison.csv")}
+    assert set(rows) == {"7", "17"} and all(r["status"] == "ok" for r in rows.values())
+    for name, r in rows.items():
+        truth = _rows(out / "cases" / name / "station1" / "truth.csv")
+        visible = {int(t["target_id"]) for t in truth if t["visible"] == "1"}
+        det_rows = _rows(out / "cases" / name / "station1" / "detections.csv")
+        dets = {int(d["target_id"]) for d in det_rows}
+        assert len(visible & dets) >= 0.99 * len(visible), name
+        # no false or misidentified detection: each one lies within 0.5 px of the true centre of its id
+        where = {int(t["target_id"]): (float(t["u_px"]), float(t["v_px"])) for t in truth}
+        for d in det_rows:
+            u, v = where[int(d["target_id"])]
+            assert np.hypot(float(d["u_px"]) - u, float(d["v_px"]) - v) < 0.5, (name, d["target_id"])
+        # the detector at 30 um pitch: about 0.02 px = 0.6 um against truth; the paper assumes 5 um
+        assert float(r["sigma_image_truth_um"]) < 1.5
+        # comparator mode: the paper's simulation through real images agrees with the rigorous prediction
+        assert r["comparator_verdict"] == "consistent", r["comparator_verdict"]
+        for a in "XYZ":
+            ratio = float(r[f"comparator_ratio_covariance_{a}"])
+            assert float(r[f"comparator_ratio_lo_{a}"]) <= ratio <= float(r[f"comparator_ratio_hi_{a}"])
+            # measured through images vs the paper's own simulation for the same points: within 10 %
+            assert float(r[f"comparator_ratio_simulation_{a}"]) == pytest.approx(1.0, abs=0.1)
+            assert np.isfinite(float(r[f"measured_{a}_mm"]))
+        assert int(r["comparator_repetitions"]) == 10
+    points = _rows(out / "cases" / "7" / "points.csv")
+    assert len(points) == int(rows["7"]["n_measured"]) and {"error_X_mm", "plane"} <= set(points[0])
+    md = (out / "report.md").read_text()
+    assert "## Verdicts" in md and "comparator mode" in md and "![" in md
+    for fig in ("ratio_comparator.png", "ratio_image.png", "image_residuals.png"):
+        assert (out / "figures" / fig).read_bytes()[:4] == b"\x89PNG"
+
+
+def _chromium() -> str | None:
+    return shutil.which("chromium") or shutil.which("chromium-browser")
+
+
+def test_html_report_opens_in_headless_chromium(quick_run, tmp_path):
+    browser = _chromium()
+    if browser is None:
+        if os.environ.get("CI"):
+            pytest.fail("chromium is missing on CI: scripts/setup.sh installs Debian's chromium package")
+        pytest.skip("chromium not installed (scripts/setup.sh installs it as root)")
+    out, _ = quick_run
+    page = (out / "report.html").resolve().as_uri()
+    flags = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+             "--disable-background-networking", "--disable-component-update", "--disable-sync",
+             f"--user-data-dir={tmp_path / 'profile'}"]  # fmt: skip
+    dom = subprocess.run([browser, *flags, "--dump-dom", page], capture_output=True, text=True, timeout=120)
+    assert dom.returncode == 0, dom.stderr[-2000:]
+    assert "Measured against predicted accuracy: quick" in dom.stdout
+    assert dom.stdout.count("<img") >= 4 and "data:image/png;base64," in dom.stdout
+    shot = tmp_path / "shot.png"
+    subprocess.run([browser, *flags, "--window-size=1400,2400", f"--screenshot={shot}", page],
+                   capture_output=True, timeout=120, check=True)  # fmt: skip
+    import cv2
+
+    img = cv2.imread(str(shot), cv2.IMREAD_GRAYSCALE)
+    assert img is not None and img.shape == (2400, 1400)
+    # a rendered page: mostly white background with dark text, tables and figures on it
+    assert 0.5 < (img > 200).mean() < 0.995 and (img < 100).mean() > 0.002
+
+
+@pytest.fixture(scope="module")
+def tiny_config(tmp_path_factory) -> Path:
+    path = tmp_path_factory.mktemp("tiny") / "tiny.yaml"
+    path.write_text(yaml.safe_dump(TINY))
+    return path
+
+
+def test_a_failing_case_does_not_stop_the_others(tiny_config, tmp_path):
+    from pipeline import run
+
+    out = run.main(tiny_config, tmp_path / "run", show_progress=False)
+    rows = {r["case"]: r for r in _rows(out / "comparison.csv")}
+    assert rows["good"]["status"] == "ok" and float(rows["good"]["measured_X_mm"]) > 0
+    assert rows["blind"]["status"] == "failed"
+    assert "expected targets detected on both photos, found 0" in rows["blind"]["error"]
+    assert "Traceback" in (out / "cases" / "blind" / "error.txt").read_text()
+    assert "## Failed cases" in (out / "report.md").read_text()
+
+
+def test_dask_local_cluster(tiny_config, tmp_path):
+    from distributed import LocalCluster
+
+    from pipeline import run
+
+    data = yaml.safe_load(tiny_config.read_text())
+    data["cases"] = data["cases"][:1]
+    cfg = tmp_path / "one.yaml"
+    cfg.write_text(yaml.safe_dump(data))
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
+        out = run.main(cfg, tmp_path / "run", scheduler=cluster.scheduler_address, show_progress=False)
+    (row,) = _rows(out / "comparison.csv")
+    assert row["status"] == "ok" and int(row["n_measured"]) >= 2
+    local = run.main(cfg, tmp_path / "local", show_progress=False)
+    (again,) = _rows(local / "comparison.csv")
+    # same config, same numbers, whichever executor ran the case
+    assert {k: v for k, v in row.items()} == {k: v for k, v in again.items()}
+
+
+def test_a_run_folder_of_another_config_is_refused(tiny_config, tmp_path):
+    from pipeline import run
+    from pipeline.errors import RunFolderError
+
+    out = tmp_path / "run"
+    out.mkdir()
+    (out / "config.resolved.yaml").write_text(json.dumps({"name": "other"}))
+    with pytest.raises(RunFolderError, match="holds a run of another config.*--overwrite"):
+        run.main(tiny_config, out, show_progress=False)
