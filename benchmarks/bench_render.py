@@ -4,6 +4,7 @@
     python benchmarks/bench_render.py speed      # full frame and ROI: time, samples/s, peak memory, ratio
     python benchmarks/bench_render.py spp        # centroid error vs spp and sampler at the smallest scale
     python benchmarks/bench_render.py pitch      # marker decoding and disc size vs pixel pitch at the smallest scale
+    python benchmarks/bench_render.py ids RUN    # decode every marker of a rendered run folder against truth.csv
 
 `speed` renders case 1 station 1 of configs/paper_table1.yaml (11700 x 11700 px at 10 um, the largest film of
 the 20 cases) with the default render settings, each mode in a fresh child process so that peak memory
@@ -183,10 +184,44 @@ def pitch_table() -> None:
               f"{(117 / (pitch * 1e-3)) ** 2 / 1e6:>16.0f}")  # fmt: skip
 
 
+def ids_check(run_dir: str) -> None:
+    """cv2.aruco on every image.png of a run: visible targets decoded, and ids decoded that truth does not
+    have in the image (wrong). Markers of targets whose disc is partly hidden may decode too (counted apart)."""
+    import csv
+
+    import cv2
+
+    dictionary = cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_5X5_1000)
+    detector = cv2.aruco.ArucoDetector(dictionary, cv2.aruco.DetectorParameters())
+    folders = sorted(p.parent for p in Path(run_dir).glob("cases/*/*/truth.csv"))
+    total_vis = total_found = total_wrong = 0
+    print("exposure          visible  decoded  wrong  decoded-but-occluded")
+    for folder in folders:
+        img = cv2.imread(str(folder / "image.png"), cv2.IMREAD_GRAYSCALE)
+        rows = list(csv.DictReader(open(folder / "truth.csv")))
+        vis = {int(r["target_id"]) for r in rows if r["visible"] == "1"}
+        in_image = {int(r["target_id"]) for r in rows if r["in_image"] == "1"}
+        _c, ids, _r = detector.detectMarkers(img)
+        found = set() if ids is None else {int(i) for i in ids.ravel()}
+        wrong = found - in_image
+        total_vis, total_found, total_wrong = (
+            total_vis + len(vis),
+            total_found + len(found & vis),
+            total_wrong + len(wrong),
+        )
+        name = f"{folder.parent.name}/{folder.name}"
+        print(f"{name:<18}{len(vis):>7}{len(found & vis):>9}{len(wrong):>7}{len(found - vis - wrong):>12}")
+    print(
+        f"all {len(folders)} exposures: {total_found} of {total_vis} visible targets decoded, {total_wrong} wrong ids"
+    )
+
+
 if __name__ == "__main__":
     args = sys.argv[1:]
     if args and args[0] == "_child":
         _run_child(args[1], int(args[2]))
+    elif args and args[0] == "ids":
+        ids_check(args[1])
     else:
         which = args or ["pitch", "spp", "speed"]
         for w in which:
