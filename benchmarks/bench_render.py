@@ -75,7 +75,7 @@ def _run_child(mode: str, case_index: int) -> None:
         renderer.render(exposure, seed, roi=roi)  # warm-up: JIT compilation, scene build
         t0 = time.perf_counter()
         res = renderer.render(exposure, seed, roi=roi)
-        result["seconds"] = time.perf_counter() - t0
+        stage_times = [time.perf_counter() - t0]
         result["seconds_tracing"] = res.seconds_render
         result["samples"] = res.samples
         result["windows"] = len(res.windows)
@@ -90,6 +90,25 @@ def _run_child(mode: str, case_index: int) -> None:
         for p in tmp.iterdir():
             p.unlink()
         tmp.rmdir()
+        del res
+        # the stage's own peak, before any bare mi.render runs in this process
+        result["peak_rss_gb_stage"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e6
+        if not roi:
+            # interleave stage and bare mi.render so that load from other jobs hits both alike; min of each
+            scene, _ = renderer.aim(exposure, film)
+            mi = renderer.mi
+            np.array(mi.render(scene, seed=0, spp=cfg.render.spp))  # warm-up
+            bare_times = []
+            for k in range(2):
+                t0 = time.perf_counter()
+                np.array(mi.render(scene, seed=1 + k, spp=cfg.render.spp))
+                bare_times.append(time.perf_counter() - t0)
+                if k == 0:
+                    t0 = time.perf_counter()
+                    renderer.render(exposure, seed, roi=False)
+                    stage_times.append(time.perf_counter() - t0)
+            result["seconds_bare_interleaved"] = min(bare_times)
+        result["seconds"] = min(stage_times)
     result["peak_rss_gb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e6
     print(json.dumps(result))
 
@@ -100,18 +119,28 @@ def speed() -> None:
     print(
         f"case 1 station 1: {full['width_px']} x {full['height_px']} px, spp {full['spp']}, variant {full['variant']}"
     )
-    print(f"{'mode':<26}{'s / image':>10}{'Msamples/s':>12}{'peak GB':>9}{'ratio':>8}   notes")
-    for name, r, ref in (("full frame (stage)", full, bare), ("ROI (stage)", roi, bare_win)):
-        ratio = r["seconds"] / ref["seconds"]
-        print(f"{name:<26}{r['seconds']:>10.2f}{r['samples'] / r['seconds'] / 1e6:>12.1f}{r['peak_rss_gb']:>9.2f}"
-              f"{ratio:>8.2f}   + write EXR {r['seconds_write_exr']:.2f} s, PNG {r['seconds_write_png']:.2f} s"
-              + (f"; {r['windows']} windows" if r["windows"] else ""))  # fmt: skip
-    print(f"{'full frame (bare mi.render)':<26}{bare['seconds']:>10.2f}{bare['samples'] / bare['seconds'] / 1e6:>12.1f}"
-          f"{bare['peak_rss_gb']:>9.2f}{1.0:>8.2f}   reference for the full-frame ratio")  # fmt: skip
-    print(f"{'ROI (bare mi.render crops)':<26}{bare_win['seconds']:>10.2f}"
-          f"{bare_win['samples'] / bare_win['seconds'] / 1e6:>12.1f}{bare_win['peak_rss_gb']:>9.2f}{1.0:>8.2f}"
-          f"   reference for the ROI ratio: {bare_win['measured_windows']} of {bare_win['windows']} windows timed, "
-          "scaled")  # fmt: skip
+    print(f"{'mode':<28}{'s / image':>10}{'Msamples/s':>12}{'peak GB':>9}{'ratio':>8}   notes")
+    ratio_full = full["seconds"] / full["seconds_bare_interleaved"]
+    for name, r, ratio in (
+        ("full frame (stage)", full, ratio_full),
+        ("ROI (stage)", roi, roi["seconds"] / bare_win["seconds"]),
+    ):
+        print(
+            f"{name:<28}{r['seconds']:>10.2f}{r['samples'] / r['seconds'] / 1e6:>12.1f}{r['peak_rss_gb_stage']:>9.2f}"
+            f"{ratio:>8.2f}   + write EXR {r['seconds_write_exr']:.2f} s, PNG {r['seconds_write_png']:.2f} s"
+            + (f"; {r['windows']} windows" if r["windows"] else "")
+        )
+    print(
+        f"{'full frame (bare mi.render)':<28}{bare['seconds']:>10.2f}{bare['samples'] / bare['seconds'] / 1e6:>12.1f}"
+        f"{bare['peak_rss_gb']:>9.2f}{1.0:>8.2f}   own process; the ratio above uses "
+        f"{full['seconds_bare_interleaved']:.2f} s, timed interleaved with the stage"
+    )
+    print(
+        f"{'ROI (bare mi.render crops)':<28}{bare_win['seconds']:>10.2f}"
+        f"{bare_win['samples'] / bare_win['seconds'] / 1e6:>12.1f}{bare_win['peak_rss_gb']:>9.2f}{1.0:>8.2f}"
+        f"   reference for the ROI ratio: {bare_win['measured_windows']} of {bare_win['windows']} windows timed, "
+        "scaled"
+    )
     print(f"ROI speed-up over full frame (stage): {full['seconds'] / roi['seconds']:.1f}x")
 
 
@@ -185,35 +214,57 @@ def pitch_table() -> None:
 
 
 def ids_check(run_dir: str) -> None:
-    """cv2.aruco on every image.png of a run: visible targets decoded, and ids decoded that truth does not
-    have in the image (wrong). Markers of targets whose disc is partly hidden may decode too (counted apart)."""
+    """cv2.aruco on every image.png of a run folder, against truth.csv and the run's config.resolved.yaml.
+
+    decoded: visible targets whose id is found; wrong: an id found more than 3 px from where that id's marker
+    centre projects (a misidentification); partial: ids found of targets that are not `visible` (disc partly
+    hidden or outside the image, marker readable). The detector parameters allow markers down to ~1/300 of
+    the image side: OpenCV's default minMarkerPerimeterRate 0.03 drops every marker smaller than ~90 px on an
+    11700 px frame, i.e. all of them at the smallest scale.
+    """
     import csv
 
     import cv2
 
+    from pipeline import render as R
+    from pipeline.config import load_config
+    from pipeline.geometry import case_exposures
+
+    run = Path(run_dir)
+    cfg = load_config(run / "config.resolved.yaml")
+    renderer_layout = R.plate_layout(cfg.test_object)
+    obj = R.build_test_object(cfg.test_object)
+    marker_pts = obj.points_m.copy()
+    marker_pts[:, 0] += renderer_layout.marker_centre_m[0]
+    marker_pts[:, 2] += renderer_layout.marker_centre_m[1]
     dictionary = cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_5X5_1000)
-    detector = cv2.aruco.ArucoDetector(dictionary, cv2.aruco.DetectorParameters())
-    folders = sorted(p.parent for p in Path(run_dir).glob("cases/*/*/truth.csv"))
-    total_vis = total_found = total_wrong = 0
-    print("exposure          visible  decoded  wrong  decoded-but-occluded")
-    for folder in folders:
-        img = cv2.imread(str(folder / "image.png"), cv2.IMREAD_GRAYSCALE)
-        rows = list(csv.DictReader(open(folder / "truth.csv")))
-        vis = {int(r["target_id"]) for r in rows if r["visible"] == "1"}
-        in_image = {int(r["target_id"]) for r in rows if r["in_image"] == "1"}
-        _c, ids, _r = detector.detectMarkers(img)
-        found = set() if ids is None else {int(i) for i in ids.ravel()}
-        wrong = found - in_image
-        total_vis, total_found, total_wrong = (
-            total_vis + len(vis),
-            total_found + len(found & vis),
-            total_wrong + len(wrong),
-        )
-        name = f"{folder.parent.name}/{folder.name}"
-        print(f"{name:<18}{len(vis):>7}{len(found & vis):>9}{len(wrong):>7}{len(found - vis - wrong):>12}")
-    print(
-        f"all {len(folders)} exposures: {total_found} of {total_vis} visible targets decoded, {total_wrong} wrong ids"
-    )
+    params = cv2.aruco.DetectorParameters()
+    params.minMarkerPerimeterRate = 0.003
+    detector = cv2.aruco.ArucoDetector(dictionary, params)
+    totals = np.zeros(4, dtype=int)
+    print("exposure          visible  decoded  wrong  partial")
+    for case in cfg.cases:
+        for ei, exposure in enumerate(case_exposures(cfg, case)):
+            folder = run / "cases" / case.name / R.exposure_name(ei)
+            if not (folder / "image.png").is_file():
+                continue
+            img = cv2.imread(str(folder / "image.png"), cv2.IMREAD_GRAYSCALE)
+            rows = list(csv.DictReader(open(folder / "truth.csv")))
+            vis = {int(r["target_id"]) for r in rows if r["visible"] == "1"}
+            film = R.film_geometry(exposure.camera, exposure.coverage_mm)
+            expected_uv, _ = R.project_px(exposure, film, marker_pts)
+            corners, ids, _r = detector.detectMarkers(img)
+            found, wrong = set(), 0
+            for c, i in zip(corners or [], [] if ids is None else ids.ravel()):
+                i = int(i)
+                ok = 0 <= i < len(obj.points_m) and np.hypot(*(c[0].mean(axis=0) - expected_uv[i])) <= 3.0
+                if ok:
+                    found.add(i)
+                wrong += not ok
+            row = np.array([len(vis), len(found & vis), wrong, len(found - vis)])
+            totals += row
+            print(f"{case.name + '/' + R.exposure_name(ei):<18}{row[0]:>7}{row[1]:>9}{row[2]:>7}{row[3]:>9}")
+    print(f"all: {totals[1]} of {totals[0]} visible targets decoded, {totals[2]} misidentified, {totals[3]} partial")
 
 
 if __name__ == "__main__":
