@@ -460,7 +460,13 @@ def fit_disc(
     sigma2 = float(resid @ resid) / dof
     jac = _jacobian(params, u, v)
     try:
-        cov = sigma2 * np.linalg.inv(jac.T @ jac)
+        bread = np.linalg.inv(jac.T @ jac)
+        # heteroscedasticity-consistent (sandwich, HC0 with the n / (n - p) correction) rather than
+        # sigma^2 (J^T J)^-1: in renders the noise sits on the edge pixels (Monte Carlo sampling of the edge,
+        # shot noise), where the information is, and the pooled sigma^2 of flat and edge pixels understated the
+        # centre error by 2x on the 4-spp paper renders; for white noise the two agree
+        meat = (jac * (resid * resid)[:, None]).T @ jac
+        cov = bread @ meat @ bread * (len(u) / dof)
     except np.linalg.LinAlgError:
         cov = np.full((8, 8), np.nan)
     _, ang = edge_distance_px(params, u, v)
