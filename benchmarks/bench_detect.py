@@ -61,6 +61,8 @@ def main() -> None:
     ap.add_argument("--seeds", type=int, default=4, help="analytic images per radius (16 targets each)")
     ap.add_argument("--quick", action="store_true", help="two radii, two seeds")
     ap.add_argument("--paper", default="1:1,12:2,16:1", help="case:station list, 'all', or 'none'")
+    ap.add_argument("--skip-analytic", action="store_true", help="skip part 1 (small analytic images)")
+    ap.add_argument("--summary-only", action="store_true", help="with --run: read detect_summary.csv, do not re-detect")
     args = ap.parse_args()
 
     config = load_config(args.config)
@@ -87,6 +89,15 @@ def main() -> None:
             out = np.round(np.clip(out, 0, 1) * levels) / levels
         return out
 
+    if not args.skip_analytic:
+        analytic(layout, args, blur, variance, noise_fn, source)
+    if args.paper != "none":
+        paper_exposures(config, layout, args.paper, blur, variance, noise_fn)
+    if args.run:
+        run_figures(args)
+
+
+def analytic(layout, args, blur, variance, noise_fn, source) -> None:
     radii = (22.0, 60.0) if args.quick else (22.0, 40.0, 60.0, 100.0)
     seeds = 2 if args.quick else args.seeds
     print(f"# Analytic images (synthetic.py, pixel-area integrated), {seeds} x 16 targets per line; {source}")
@@ -135,14 +146,15 @@ def main() -> None:
         print(f"tilt {tilt:4.0f} deg: " + ", ".join(out))
     print(f"\nthroughput on analytic images: {mpix / secs:.1f} MP/s (detect_image, noise-free images)")
 
-    if args.paper != "none":
-        paper_exposures(config, layout, args.paper, blur, variance, noise_fn)
 
-    if args.run:
-        run = Path(args.run)
+def run_figures(args) -> None:
+    run = Path(args.run)
+    wall = float("nan")
+    if not args.summary_only:
         t = time.perf_counter()
         detect.main(args.config, run, show_progress=True)
         wall = time.perf_counter() - t
+    if True:
         with (run / "detect_summary.csv").open() as fh:
             rows = list(csv.DictReader(fh))
         ok = [r for r in rows if not r["error"] and r.get("n_visible")]
