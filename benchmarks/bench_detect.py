@@ -101,7 +101,10 @@ def analytic(layout, args, blur, variance, noise_fn, source) -> None:
     radii = (22.0, 60.0) if args.quick else (22.0, 40.0, 60.0, 100.0)
     seeds = 2 if args.quick else args.seeds
     print(f"# Analytic images (synthetic.py, pixel-area integrated), {seeds} x 16 targets per line; {source}")
-    print("radius_px | noise-free mean u, v px | RMS u, v px || noisy RMS u, v px | CRLB px | RMS/CRLB | fit sigma px | MP/s")
+    print(
+        "radius_px | noise-free mean u, v px | RMS u, v px || noisy RMS u, v px | CRLB px | RMS/CRLB | "
+        "fit sigma px | MP/s"
+    )
     mpix, secs = 0.0, 0.0
     for rho in radii:
         e0, e1, sig = [], [], []
@@ -166,11 +169,20 @@ def run_figures(args) -> None:
             vis = sum(int(r["n_visible"]) for r in ok)
             found = sum(int(r["n_found"]) for r in ok)
             print(f"found / visible: {found} / {vis} = {100 * found / vis:.2f} % (done-when >= 99 %)")
-            print(f"misidentified: {sum(int(r['n_misidentified']) for r in ok)}, false: {sum(int(r['n_false']) for r in ok)} (done-when 0, 0)")
+            print(
+                f"misidentified: {sum(int(r['n_misidentified']) for r in ok)}, "
+                f"false: {sum(int(r['n_false']) for r in ok)} (done-when 0, 0)"
+            )
             f = lambda k: [float(r[k]) for r in ok if r.get(k)]  # noqa: E731
-            print(f"worst |mean| per axis: {max(map(abs, f('mean_u_px') + f('mean_v_px'))):.4f} px; worst RMS: {max(f('rms_u_px') + f('rms_v_px')):.4f} px")
+            print(
+                f"worst |mean| per axis: {max(map(abs, f('mean_u_px') + f('mean_v_px'))):.4f} px; "
+                f"worst RMS: {max(f('rms_u_px') + f('rms_v_px')):.4f} px"
+            )
             if f("rms_over_crlb"):
-                print(f"RMS / CRLB: worst {max(f('rms_over_crlb')):.2f}, median {np.median(f('rms_over_crlb')):.2f} (done-when <= 1.5)")
+                print(
+                    f"RMS / CRLB: worst {max(f('rms_over_crlb')):.2f}, "
+                    f"median {np.median(f('rms_over_crlb')):.2f} (done-when <= 1.5)"
+                )
             mps = sum(float(r["megapixels_per_s"]) for r in ok) / len(ok)
             print(f"throughput on renders: {mps:.1f} MP/s mean (load + detect)")
 
@@ -186,8 +198,10 @@ def paper_exposures(config, layout, selection, blur, variance, noise_fn) -> None
         names = {c.name: i for i, c in enumerate(config.cases)}
         todo = [(names[a], int(b) - 1) for a, b in (item.split(":") for item in selection.split(","))]
     print(f"\n# Analytic full frames of {config.name} (blur {blur} px); noise-free | with sensor noise")
-    print("case/station | found/visible | misid | false | hidden acc. | |mean| max px | RMS max px || found/visible | "
-          "misid | false | RMS px | CRLB px | RMS/CRLB | MP/s")
+    print(
+        "case/station | found/visible | misid | false | hidden acc. | |mean| max px | RMS max px || found/visible | "
+        "misid | false | RMS px | CRLB px | RMS/CRLB | MP/s"
+    )
     totals = np.zeros(6, dtype=int)
     worst = {"mean": 0.0, "rms": 0.0, "ratio": 0.0}
     for ci, ei in todo:
@@ -197,7 +211,8 @@ def paper_exposures(config, layout, selection, blur, variance, noise_fn) -> None
         film = render.film_geometry(camera, case.coverage_mm)
         truth = render.truth_table(obj, exposure, film, layout)
         plates = [p for p in synthetic.exposure_plates(exposure, film, obj.points_m)
-                  if -400 < p.centre_px[0] < film.width_px + 600 and -400 < p.centre_px[1] < film.height_px + 400]  # fmt: skip
+                  if -400 < p.centre_px[0] < film.width_px + 600
+                  and -400 < p.centre_px[1] < film.height_px + 400]  # fmt: skip
         clean = synthetic.synthetic_image((film.height_px, film.width_px), layout, plates, blur_sigma_px=blur, fine=16)
         intr = detect.Intrinsics(camera.principal_distance_mm / film.pitch_mm, film.cx_px, film.cy_px)
         crlb = lambda r: detect.crlb_disc_px(r, 0.0, 1.0, blur, variance)  # noqa: E731
@@ -227,7 +242,8 @@ def paper_exposures(config, layout, selection, blur, variance, noise_fn) -> None
     print(
         f"total noise-free: found {totals[0]}/{totals[1]} ({100 * totals[0] / max(totals[1], 1):.2f} %), "
         f"misidentified + false {totals[2]}; noisy: found {totals[3]}/{totals[4]}, misidentified + false {totals[5]}; "
-        f"worst noise-free |mean| {worst['mean']:.4f} px, RMS {worst['rms']:.4f} px; worst noisy RMS/CRLB {worst['ratio']:.2f}"
+        f"worst noise-free |mean| {worst['mean']:.4f} px, RMS {worst['rms']:.4f} px; "
+        f"worst noisy RMS/CRLB {worst['ratio']:.2f}"
     )
 
 

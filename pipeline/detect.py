@@ -26,7 +26,7 @@ Pixels: OpenCV convention (centres at integers, u right, v down), as the render 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -98,7 +98,7 @@ def _read_exr(path: Path) -> np.ndarray:
     try:
         with OpenEXR.File(str(path)) as f:
             channels = {name: np.asarray(ch.pixels) for name, ch in f.channels().items()}
-    except Exception as exc:  # OpenEXR raises bare RuntimeError/OSError for corrupt data
+    except (RuntimeError, OSError, ValueError, TypeError) as exc:  # what OpenEXR raises for corrupt data
         raise DetectError(
             f"{path}: expected a readable OpenEXR image, found {type(exc).__name__}: {exc}; "
             "fix: re-render it (the file is corrupt or truncated)"
@@ -201,7 +201,7 @@ def apply_h(h: np.ndarray, pts: np.ndarray) -> np.ndarray:
 
 def circle_image_conic(image_from_plate: np.ndarray, radius_m: float) -> np.ndarray:
     """(3, 3) image conic (x^T C x = 0, homogeneous pixels) of the plate circle of radius_m about (0, 0)."""
-    c_plate = np.diag([1.0, 1.0, -radius_m**2])
+    c_plate = np.diag([1.0, 1.0, -(radius_m**2)])
     hinv = np.linalg.inv(image_from_plate)
     return hinv.T @ c_plate @ hinv
 
@@ -447,8 +447,9 @@ def fit_disc(
         if len(u) < 12:
             return None
         res = least_squares(
-            lambda p: disc_model(p, u, v) - val, params, method="lm", x_scale="jac", xtol=1e-10, ftol=1e-10
-        )
+            lambda p, u=u, v=v, val=val: disc_model(p, u, v) - val,
+            params, method="lm", x_scale="jac", xtol=1e-10, ftol=1e-10,
+        )  # fmt: skip
         params = res.x
         params[7] = abs(params[7])
         # a wider edge than the band assumed: widen the band to 3.5 edge widths and refit once
@@ -584,7 +585,7 @@ def detect_image(
     if image.ndim != 2:
         raise DetectError(f"image: expected a single-channel (H, W) array, found shape {image.shape}")
     image = image.astype(np.float32, copy=False)
-    u8, black, white = tone_map_u8(image)
+    u8, _, _ = tone_map_u8(image)
     corners, ids, _ = aruco_detector(layout, image.shape, settings).detectMarkers(u8)
     ids = [] if ids is None else [int(i) for i in np.asarray(ids).ravel()]
     rejections: list[Rejection] = []
@@ -763,9 +764,7 @@ def crlb_closed_form_px(radius_px: float, contrast: float, noise_sigma: float, b
     return (noise_sigma / contrast) / math.sqrt(math.pi * radius_px * j)
 
 
-def crlb_disc_px(
-    radius_px: float, background: float, contrast: float, blur_sigma_px: float, variance
-) -> float:
+def crlb_disc_px(radius_px: float, background: float, contrast: float, blur_sigma_px: float, variance) -> float:
     """The same bound for signal-dependent noise: sigma^2 >= 1 / (pi rho dI^2 J_eff) with
     J_eff = ∫ g(s)^2 / Var(b + dI G(s)) ds over the edge profile (g the line-spread function, G its integral).
     `variance(mu)` gives the pixel variance at mean mu. Equals crlb_closed_form_px for constant variance."""
@@ -908,7 +907,11 @@ def sensor_of(config):
     if sensor is None:
         return 0.0, None
     blur = float(getattr(sensor, "blur_sigma_px", 0.0))
-    fw, rn, bits = getattr(sensor, "full_well_e", None), getattr(sensor, "read_noise_e", 0.0), getattr(sensor, "bits", None)
+    fw, rn, bits = (
+        getattr(sensor, "full_well_e", None),
+        getattr(sensor, "read_noise_e", 0.0),
+        getattr(sensor, "bits", None),
+    )
     if fw is None and bits is None:
         return blur, None
     return blur, lambda mu: sensor_variance(mu, fw, rn, bits)
@@ -930,7 +933,9 @@ def main(
     from . import runfolder
     from .config import load_config
     from .geometry import build_test_object
-    from .render import film_geometry  # the render stage's pixel ↔ film convention, not a second copy
+    from .render import (
+        film_geometry,  # the render stage's pixel ↔ film convention, not a second copy
+    )
     from .targets import plate_layout, scene_description
 
     config = load_config(config_path)
@@ -960,7 +965,9 @@ def main(
         for folder in sorted(p for p in case_dir.glob("*") if p.is_dir()) if case_dir.is_dir() else []:
             todo.append((case, folder))
     if not todo:
-        raise DetectError(f"{run_dir}/cases: expected exposure folders of the config's cases, found none; fix: render first")
+        raise DetectError(
+            f"{run_dir}/cases: expected exposure folders of the config's cases, found none; fix: render first"
+        )
 
     summary = []
     with runfolder.progress_bar("detect", total=len(todo), enabled=show_progress) as advance:
@@ -989,8 +996,12 @@ def main(
                             "megapixels_per_s": image.size / 1e6 / seconds})  # fmt: skip
                 truth = read_truth(folder / "truth.csv")
                 if truth is not None:
-                    noise = variance if variance is not None else None
-                    crlb = (lambda r: crlb_disc_px(r, float(radiance["black"]), contrast, blur, noise)) if noise else None
+                    crlb = None
+                    if variance is not None:
+
+                        def crlb(r, black=float(radiance["black"])):
+                            return crlb_disc_px(r, black, contrast, blur, variance)
+
                     row.update(evaluate(result, truth, film.pitch_mm * 1e3, crlb))
                 else:
                     row.update({"n_detected": len(result.detections), "n_rejected": len(result.rejections)})
@@ -1001,7 +1012,9 @@ def main(
             advance(name)
     runfolder.write_csv(run_dir / "detect_summary.csv", summary)
     runfolder.write_text(run_dir / "detect_report.md", report_markdown(config, summary, blur, variance is not None))
-    runfolder.write_text(run_dir / "detect.json", json.dumps({"settings": settings.__dict__}, indent=2, default=list) + "\n")
+    runfolder.write_text(
+        run_dir / "detect.json", json.dumps({"settings": settings.__dict__}, indent=2, default=list) + "\n"
+    )
     return run_dir
 
 
@@ -1024,12 +1037,16 @@ def report_markdown(config, summary: list[dict[str, object]], blur_sigma_px: flo
     lines = [
         f"# Detection precision — {config.name}",
         "",
-        f"Sensor: blur σ {blur_sigma_px} px, {'noise as configured' if noisy else 'no noise configured (CRLB 0)'}. "
-        "Errors are detected minus true centre over correctly identified, visible targets; the Cramér–Rao bound "
-        "(CRLB) is the per-axis bound for each target's radius, RMS over the targets.",
+        (
+            f"Sensor: blur σ {blur_sigma_px} px, {'noise as configured' if noisy else 'no noise configured (CRLB 0)'}. "
+            "Errors are detected minus true centre over correctly identified, visible targets; the Cramér–Rao "
+            "bound (CRLB) is the per-axis bound for each target's radius, RMS over the targets."
+        ),
         "",
-        "| case | exposure | found / visible | misid. | false | hidden acc. | rejected | mean u, v px | RMS u, v px "
-        "| RMS u, v µm | σ̂ fit px | CRLB px | RMS / CRLB | MP/s | error |",
+        (
+            "| case | exposure | found / visible | misid. | false | hidden acc. | rejected | mean u, v px "
+            "| RMS u, v px | RMS u, v µm | σ̂ fit px | CRLB px | RMS / CRLB | MP/s | error |"
+        ),
         "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in summary:
@@ -1051,9 +1068,12 @@ def report_markdown(config, summary: list[dict[str, object]], blur_sigma_px: flo
             "",
             f"- exposures measured: {len(ok)} of {len(summary)}",
             f"- found / visible: {found} / {vis} ({100 * found / max(vis, 1):.2f} %)",
-            f"- misidentified: {sum(int(r['n_misidentified']) for r in ok)}; false: {sum(int(r['n_false']) for r in ok)}",
-            f"- worst |mean| per axis: {max(max(abs(r['mean_u_px']), abs(r['mean_v_px'])) for r in ok):.4f} px; "
-            f"worst RMS per axis: {max(max(r['rms_u_px'], r['rms_v_px']) for r in ok):.4f} px",
+            f"- misidentified: {sum(int(r['n_misidentified']) for r in ok)}; "
+            f"false: {sum(int(r['n_false']) for r in ok)}",
+            (
+                f"- worst |mean| per axis: {max(max(abs(r['mean_u_px']), abs(r['mean_v_px'])) for r in ok):.4f} px; "
+                f"worst RMS per axis: {max(max(r['rms_u_px'], r['rms_v_px']) for r in ok):.4f} px"
+            ),
         ]
         ratios = [r["rms_over_crlb"] for r in ok if isinstance(r.get("rms_over_crlb"), float)]
         if ratios:

@@ -9,8 +9,9 @@ pixels (u right, v down, centres at integers). The disc centre's true image is `
 Pixel values are pixel-area integrals of the plate's radiance (white 1.0, black and background 0.0, as
 scenes/three_plane.yaml), computed by supersampling: a coarse pass (4 x 4 samples) finds the pixels an edge
 crosses and those are resampled on a fine regular grid (disc edge: default 32 x 32, area error below 1e-3 of a
-pixel per edge pixel; marker edges 8 x 8, enough to decode; the disc-centre bias this leaves is below 2e-4 px, see tests/test_synthetic.py). Blur and noise are
-then applied as the render stage's sensor model does (Gaussian blur of the linear image, then noise).
+pixel per edge pixel; marker edges 8 x 8, enough to decode; disc-rim pixels are chosen geometrically, so thin
+slivers are not missed; the fit on unblurred images is within 2e-4 px of the true centre, docs/detect.md). Blur
+and noise are then applied as the render stage's sensor model does (Gaussian blur of the linear image, then noise).
 """
 
 from __future__ import annotations
@@ -102,9 +103,7 @@ def _pixel_means(plate_from_image, layout, texture, us: np.ndarray, vs: np.ndarr
     return out
 
 
-def draw_plate(
-    image: np.ndarray, layout: PlateLayout, plate: PlateInstance, fine: int = 32, coarse: int = 4
-) -> None:
+def draw_plate(image: np.ndarray, layout: PlateLayout, plate: PlateInstance, fine: int = 32, coarse: int = 4) -> None:
     """Add one plate's pixel-area-integrated radiance to `image` (H, W) float64 in place.
 
     Only the plate's bounding box is touched; plates must not overlap (as on the test object), except when

@@ -23,7 +23,9 @@ def layout():
 
 def _grid(layout, radius_px, seed, n=12, columns=4, blur=0.7, noise=0.0):
     rng = np.random.default_rng(seed)
-    shape, plates = synthetic.grid_of_plates(layout, list(range(100, 100 + n)), radius_px / layout.disc_radius_m, columns, rng)
+    shape, plates = synthetic.grid_of_plates(
+        layout, list(range(100, 100 + n)), radius_px / layout.disc_radius_m, columns, rng
+    )
     image = synthetic.synthetic_image(shape, layout, plates, blur_sigma_px=blur, noise_sigma=noise, rng=rng)
     return image, plates, Intrinsics(C_PX, shape[1] / 2, shape[0] / 2)
 
@@ -35,7 +37,7 @@ def _errors(result, plates):
 
 def test_marker_corner_order_matches_the_texture(layout):
     # ArUco returns top-left, top-right, bottom-right, bottom-left of the printed marker (row 0 at +b)
-    image, plates, intr = _grid(layout, 22.0, 0, n=4)
+    image, _plates, intr = _grid(layout, 22.0, 0, n=4)
     res = detect.detect_image(image, layout, 600, intrinsics=intr)
     assert sorted(d.target_id for d in res.detections) == [100, 101, 102, 103]
 
@@ -97,7 +99,7 @@ def test_eccentricity_of_a_tilted_target_is_corrected(layout, axis, tilt_deg):
 
 
 def test_fronto_parallel_target_gets_no_correction(layout):
-    image, plates, intr = _grid(layout, 40.0, 3, noise=0.02)
+    image, _plates, intr = _grid(layout, 40.0, 3, noise=0.02)
     res = detect.detect_image(image, layout, 600, intrinsics=intr)
     ecc = np.array([[d.quality["ecc_u_px"], d.quality["ecc_v_px"]] for d in res.detections])
     assert np.abs(ecc).max() <= 0.005  # an insignificant ellipticity is not turned into a tilt
@@ -146,7 +148,10 @@ def test_scaled_exposure_and_8_bit_images_measure_alike(layout, tmp_path):
     import cv2
 
     image, plates, intr = _grid(layout, 30.0, 4, n=4)
-    for name, data in (("dim.tif", (image * 0.2 * 65535).astype(np.uint16)), ("img.png", (image * 255).round().astype(np.uint8))):
+    for name, data in (
+        ("dim.tif", (image * 0.2 * 65535).astype(np.uint16)),
+        ("img.png", (image * 255).round().astype(np.uint8)),
+    ):
         cv2.imwrite(str(tmp_path / name), data)
         loaded = detect.load_image(tmp_path / name)
         res = detect.detect_image(loaded, layout, 600, intrinsics=intr)
@@ -157,7 +162,7 @@ def test_scaled_exposure_and_8_bit_images_measure_alike(layout, tmp_path):
 def test_exr_round_trip(layout, tmp_path):
     import OpenEXR
 
-    image, plates, intr = _grid(layout, 22.0, 5, n=4)
+    image, _plates, _intr = _grid(layout, 22.0, 5, n=4)
     path = tmp_path / "image.exr"
     with OpenEXR.File({"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}, {"Y": image}) as f:
         f.write(str(path))

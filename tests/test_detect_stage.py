@@ -18,7 +18,8 @@ render = pytest.importorskip("pipeline.render", reason="needs the render stage's
 
 CONFIG = {
     "name": "detect-small",
-    "test_object": {"planes_y_m": [0], "x_m": {"start": 0, "stop": 2, "step": 1}, "z_m": {"start": 0, "stop": 2, "step": 2},
+    "test_object": {"planes_y_m": [0], "x_m": {"start": 0, "stop": 2, "step": 1},
+                    "z_m": {"start": 0, "stop": 2, "step": 2},
                     "target_diameter_m": 0.2},
     "cameras": {"small": {"principal_distance_mm": 30, "format_mm": [16, 12], "pixel_pitch_um": 10,
                           "principal_point_mm": [0.2, -0.1]}},
@@ -53,7 +54,9 @@ def run_folder(tmp_path_factory):
         film_mm, depth_m = project_film_mm(exposure, obj.points_m)
         uv = film.pixel_from_film(film_mm)
         px_per_m = camera.principal_distance_mm / film.pitch_mm / depth_m
-        plates = [synthetic.PlateInstance(int(i), synthetic.fronto_parallel(tuple(uv[i]), px_per_m[i])) for i in obj.target_id]
+        plates = [
+            synthetic.PlateInstance(int(i), synthetic.fronto_parallel(tuple(uv[i]), px_per_m[i])) for i in obj.target_id
+        ]
         image = synthetic.synthetic_image((film.height_px, film.width_px), layout, plates, 0.7, 0.01, rng)
         _write_exr(folder / "image.exr", image)
         with (folder / "truth.csv").open("w", newline="") as fh:
@@ -96,8 +99,9 @@ def test_stage_writes_detections_and_a_report_and_survives_a_corrupt_image(run_f
 
 def test_command_line_refuses_a_folder_without_renders(tmp_path):
     out = subprocess.run(
-        [sys.executable, "-m", "pipeline", "detect", str(REPO / "configs" / "paper_table1.yaml"), "--out", str(tmp_path)],
-        capture_output=True, text=True, cwd=REPO,
+        [sys.executable, "-m", "pipeline", "detect", str(REPO / "configs" / "paper_table1.yaml"),
+         "--out", str(tmp_path)],
+        capture_output=True, text=True, cwd=REPO, check=False,
     )  # fmt: skip
     assert out.returncode == 2
     assert "expected a run folder holding renders" in out.stderr and "fix:" in out.stderr
