@@ -159,6 +159,15 @@ def _image_repetitions(config: Config, ci: int, obs0, obj) -> int:
     return repetitions_for(effective_dof(np.einsum("nii->ni", cov)), cc.target_halfwidth, cc.max_image_repetitions)
 
 
+@functools.lru_cache(maxsize=1)
+def _detector_hash() -> str:
+    """sha256 of the code that turns an image into detections: cached tables are reused only for the same."""
+    import hashlib
+
+    here = Path(__file__).resolve().parent
+    return hashlib.sha256(b"".join((here / n).read_bytes() for n in ("detect.py", "targets.py"))).hexdigest()
+
+
 def _stage_detect(config: Config, ci: int, folder: Path) -> list:
     """Detections of every repetition: repetition 0 on the rendered image.exr, the others on new sensor-noise
     realisations of the same noise-free render (the sensor model is post-processing, so no re-render is needed).
@@ -174,9 +183,10 @@ def _stage_detect(config: Config, ci: int, folder: Path) -> list:
         nonlocal detector
         exp = folder / name
         path = exp / ("detections.csv" if rep == 0 else f"detections_rep{rep}.csv")
-        stamp = json.loads((exp / "render.json").read_text(encoding="utf-8"))["hash"]
+        stamp = {"render": json.loads((exp / "render.json").read_text(encoding="utf-8"))["hash"],
+                 "detect": _detector_hash()}  # fmt: skip
         key = exp / "stages" / f"{path.stem}.json"
-        if path.is_file() and key.is_file() and json.loads(key.read_text(encoding="utf-8")).get("render") == stamp:
+        if path.is_file() and key.is_file() and json.loads(key.read_text(encoding="utf-8")) == stamp:
             return _read_table(path)
         detector = detector or _Detector(config, ci)
         if rep == 0:
@@ -185,7 +195,7 @@ def _stage_detect(config: Config, ci: int, folder: Path) -> list:
             image = render.sensor_realisation(exp, config, ci, names.index(name), rep)
         rows = detector.rows(image)
         runfolder.write_csv(path, rows) if rows else runfolder.write_text(path, "target_id,x_mm,z_mm\n")
-        runfolder.write_text(key, json.dumps({"render": stamp}) + "\n")
+        runfolder.write_text(key, json.dumps(stamp) + "\n")
         return _table(rows)
 
     obs = [observations([table(n, 0) for n in names])]
