@@ -230,6 +230,7 @@ def run_case(config_path: str, case_index: int, run_dir: str, workers: int = 1) 
             outcome.seconds[stage] = time.perf_counter() - t0
             _stamp(folder, stage, {"seconds": outcome.seconds[stage]})
         outcome.ok = True
+        (folder / "error.txt").unlink(missing_ok=True)  # from an earlier, failed attempt
     except Exception as exc:  # a failing case is reported; the others go on
         from . import runfolder
 
