@@ -244,6 +244,11 @@ class Intrinsics:
     def k(self) -> np.ndarray:
         return np.array([[self.c_px, 0.0, self.cx_px], [0.0, self.c_px, self.cy_px], [0.0, 0.0, 1.0]])
 
+    @classmethod
+    def of(cls, camera, film) -> Intrinsics:
+        """From a CameraConfig and the render stage's FilmGeometry (pitch and principal point in pixels)."""
+        return cls(camera.principal_distance_mm / film.pitch_mm, film.cx_px, film.cy_px)
+
 
 def pose_homography(
     corners_px: np.ndarray, layout: PlateLayout, intrinsics: Intrinsics
@@ -987,7 +992,7 @@ def main(
                         f"{image_path}: expected {film.width_px} x {film.height_px} px for camera {camera.name}, "
                         f"found {image.shape[1]} x {image.shape[0]}; fix: render with this config"
                     )
-                intrinsics = Intrinsics(camera.principal_distance_mm / film.pitch_mm, film.cx_px, film.cy_px)
+                intrinsics = Intrinsics.of(camera, film)
                 result = detect_image(image, layout, n_targets, settings, intrinsics)
                 seconds = time.perf_counter() - t0
                 _write_table(folder / "detections.csv", detection_rows(result, film), DETECTION_COLUMNS)

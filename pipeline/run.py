@@ -131,8 +131,7 @@ class _Detector:
         self.film = render.film_geometry(camera, case.coverage_mm)
         self.layout = plate_layout(config.test_object)
         self.n_targets = len(build_test_object(config.test_object).target_id)
-        self.intrinsics = detect.Intrinsics(camera.principal_distance_mm / self.film.pitch_mm, self.film.cx_px,
-                                            self.film.cy_px)  # fmt: skip
+        self.intrinsics = detect.Intrinsics.of(camera, self.film)
 
     def rows(self, image: np.ndarray) -> list[dict[str, object]]:
         from . import detect
