@@ -120,6 +120,7 @@ class ModeResult:
     verdict: Verdict
     errors_mm: np.ndarray
     ids: np.ndarray
+    film_errors_um: np.ndarray  # (4N,) detected - true film coordinates of the first repetition
 
 
 Observation = tuple[np.ndarray, np.ndarray]  # ids (N,), film (N, 2, 2): (x, z) in mm on photo 1 and photo 2
@@ -131,13 +132,13 @@ def evaluate(
     obj,
     observations: list[Observation],
     mode: str,
-    sigma_predict_mm: float,
+    sigma_predict_mm: float | None,
     workers: int | None = None,
-    nu_sigma: float | None = None,
 ) -> ModeResult:
     """Triangulate every repetition, measure against truth and judge against every prediction at
-    `sigma_predict_mm` for the points measured in the first repetition. nu_sigma: degrees of freedom of that
-    sigma when it was estimated (None: known)."""
+    `sigma_predict_mm` for the points measured in the first repetition. sigma_predict_mm None: estimate it
+    without truth from these intersections' residuals, and judge with the F interval for its degrees of
+    freedom; a number is taken as known."""
     from .geometry import case_exposures, is_normal_case, project_film_mm
     from .predict import case_seed, predict_case
     from .triangulate import intersect_lsq, normal_case
@@ -155,7 +156,11 @@ def evaluate(
             err456.append(normal_case(e1, e2, film[:, 0], film[:, 1]) - truth)
         true_film = np.stack([project_film_mm(e1, truth)[0], project_film_mm(e2, truth)[0]], axis=1)
         film_err.append((film - true_film).ravel())
-        per_rep_var.append(sigma_predict_mm**2 * np.einsum("nii->ni", lsq.cov_m2))  # unit-weight cov scaled
+        per_rep_var.append(np.einsum("nii->ni", lsq.cov_m2))  # unit weight: the dof do not depend on sigma
+    nu_sigma = None
+    if sigma_predict_mm is None:
+        res = np.concatenate(residuals)
+        sigma_predict_mm, nu_sigma = sigma_from_residuals_mm(res, redundancy=1), len(res)
     all_err = np.concatenate(err)
     measured = np.sqrt(np.mean(all_err**2, axis=0)) * 1e3
     measured456 = np.sqrt(np.mean(np.concatenate(err456) ** 2, axis=0)) * 1e3 if normal else np.full(3, np.nan)
@@ -178,6 +183,7 @@ def evaluate(
         verdict=verdict,
         errors_mm=err[0] * 1e3,
         ids=ids0,
+        film_errors_um=film_err[0] * 1e3,
     )
 
 

@@ -244,8 +244,8 @@ def _stage_compare(config: Config, ci: int, folder: Path, obj, obs, outcome: Cas
     if len(obs[0][0]) < 2:
         raise PipelineError(f"case {config.cases[ci].name}: expected targets detected on both photos, found "
                             f"{len(obs[0][0])}; fix: check the renders and detections of this case")  # fmt: skip
-    sigma_hat_mm, nu_sigma = compare.residual_sigma_mm(config, ci, obs)
-    image = compare.evaluate(config, ci, obj, obs, "image", sigma_hat_mm, workers, nu_sigma=nu_sigma)
+    image = compare.evaluate(config, ci, obj, obs, "image", None, workers)
+    sigma_hat_mm = image.sigma_image_um * 1e-3
     cc = config.compare
     seed = np.random.SeedSequence(cc.seed, spawn_key=(ci,))
     sigma_c = cc.comparator_sigma_um * 1e-3
@@ -254,13 +254,9 @@ def _stage_compare(config: Config, ci: int, folder: Path, obj, obs, outcome: Cas
     comparator = compare.evaluate(config, ci, obj, comp_obs, "comparator", float(np.hypot(sigma_c, sigma_hat_mm)),
                                   workers)  # fmt: skip
     outcome.modes = {"image": image, "comparator": comparator}
-    ids, film = obs[0]
-    from .geometry import case_exposures, project_film_mm
-
-    e1, e2 = case_exposures(config, config.cases[ci])
+    ids = image.ids
     truth = obj.points_m[ids]
-    true_film = np.stack([project_film_mm(e1, truth)[0], project_film_mm(e2, truth)[0]], axis=1)
-    outcome.residuals_um = ((film - true_film) * 1e3).ravel()
+    outcome.residuals_um = image.film_errors_um
     rows = []
     for k, t in enumerate(ids):
         row = {"target_id": int(t), "plane": int(obj.plane[t])}

@@ -95,7 +95,8 @@ def test_evaluate_on_synthetic_detections(paper_config):
     assert nu_sigma == 4 * len(ids)
     # 1912 residual dof: relative standard error 1.6 %; 4 of those
     assert sigma == pytest.approx(0.0002, rel=0.065)
-    img = compare.evaluate(paper_config, i, obj, obs, "image", sigma, nu_sigma=nu_sigma)
+    img = compare.evaluate(paper_config, i, obj, obs, "image", None)
+    assert img.sigma_image_um == pytest.approx(sigma * 1e3, rel=1e-12)  # the same estimate, without truth
     assert img.verdict.words == "consistent"
     assert img.sigma_image_truth_um == pytest.approx(0.2, rel=0.03)
     np.testing.assert_allclose(img.measured_mm, img.measured_eq456_mm, rtol=1e-3)  # normal case: same estimator
