@@ -13,7 +13,9 @@ frames of configs/paper_table1.yaml drawn analytically through each station's ex
 (farthest plates first, so nearer plates occlude), truth from the render stage's `truth_table`; noise-free
 and with the sensor noise; found / visible, misidentified, false, bias, RMS / CRLB, MP/s.
 Part 3 (with --run): the detect stage on a run folder of renders (e.g. the 40 exposures of
-configs/paper_table1.yaml) and its done-when figures from detect_summary.csv.
+configs/paper_table1.yaml) and its done-when figures from detect_summary.csv (written by `pipeline detect`, and
+by `pipeline run` from each exposure's precision.json: use --summary-only to read it without re-detecting);
+--noise-free adds the detector on each exposure's noise-free linear.exr.
 Throughput: megapixels per second of `detect_image` (load excluded) on the analytic images and, with --run,
 on the renders.
 """
@@ -63,6 +65,12 @@ def main() -> None:
     ap.add_argument("--paper", default="1:1,12:2,16:1", help="case:station list, 'all', or 'none'")
     ap.add_argument("--skip-analytic", action="store_true", help="skip part 1 (small analytic images)")
     ap.add_argument("--summary-only", action="store_true", help="with --run: read detect_summary.csv, do not re-detect")
+    ap.add_argument(
+        "--noise-free",
+        action="store_true",
+        help="with --run: also detect each exposure's noise-free linear.exr (in memory; the run folder is not "
+        "touched) and print the noise-free figures",
+    )
     args = ap.parse_args()
 
     config = load_config(args.config)
@@ -95,6 +103,64 @@ def main() -> None:
         paper_exposures(config, layout, args.paper, blur, variance, noise_fn)
     if args.run:
         run_figures(args)
+        if args.noise_free:
+            noise_free_figures(args, config, layout)
+
+
+def image_scale_error(res, truth, film) -> tuple[float, float]:
+    """Relative scale error of the image (u, v) against truth: the slope of detected - true on the distance
+    from the principal point (a float32 camera model showed as -1.2e-7)."""
+    tuv = {int(t): (u, v) for t, u, v in zip(truth["target_id"], truth["u_px"], truth["v_px"])}
+    vis = {int(t) for t, ok in zip(truth["target_id"], truth["visible"]) if ok}
+    d = np.array([[x.u_px, x.v_px, *tuv[x.target_id]] for x in res.detections if x.target_id in vis])
+    if len(d) < 3:
+        return float("nan"), float("nan")
+    out = []
+    for k, c in ((0, film.cx_px), (1, film.cy_px)):
+        a = np.column_stack([np.ones(len(d)), d[:, 2 + k] - c])
+        out.append(float(np.linalg.lstsq(a, d[:, k] - d[:, 2 + k], rcond=None)[0][1]))
+    return out[0], out[1]
+
+
+def noise_free_figures(args, config, layout) -> None:
+    """The detector on the noise-free linear.exr of every exposure of a run (rendered with a sensor model),
+    against truth: the bias and RMS of the detector plus what is left of the render's sampling noise."""
+    from pipeline.geometry import build_test_object
+    from pipeline.render import film_geometry, read_exr
+
+    run = Path(args.run)
+    n_targets = len(build_test_object(config.test_object).target_id)
+    print(f"\n# Noise-free renders (linear.exr) of {run}")
+    print("| case/station | found / visible | misid. | false | mean u, v px | RMS u, v px | scale u, v (1e-8) |")
+    print("|---|---|---|---|---|---|---|")
+    worst_mean = worst_rms = 0.0
+    vis_total = found_total = bad_total = 0
+    for case in config.cases:
+        for folder in sorted((run / "cases" / case.name).glob("station*")):
+            if not (folder / "linear.exr").is_file():
+                continue
+            camera = config.camera(case.camera)
+            film = film_geometry(camera, case.coverage_mm)
+            res = detect.detect_image(read_exr(folder / "linear.exr"), layout, n_targets,
+                                      intrinsics=detect.Intrinsics.of(camera, film))  # fmt: skip
+            truth = detect.read_truth(folder / "truth.csv")
+            e = detect.evaluate(res, truth, film.pitch_mm * 1e3)
+            scale = image_scale_error(res, truth, film)
+            worst_mean = max(worst_mean, abs(e["mean_u_px"]), abs(e["mean_v_px"]))
+            worst_rms = max(worst_rms, e["rms_u_px"], e["rms_v_px"])
+            vis_total, found_total = vis_total + e["n_visible"], found_total + e["n_found"]
+            bad_total += e["n_misidentified"] + e["n_false"]
+            print(
+                f"| {case.name}/{folder.name[-1]} | {e['n_found']}/{e['n_visible']} | {e['n_misidentified']} | "
+                f"{e['n_false']} | {e['mean_u_px']:+.4f}, {e['mean_v_px']:+.4f} | "
+                f"{e['rms_u_px']:.4f}, {e['rms_v_px']:.4f} | {scale[0] * 1e8:+.1f}, {scale[1] * 1e8:+.1f} |",
+                flush=True,
+            )
+    if vis_total:
+        print(
+            f"noise-free: found {found_total} / {vis_total}, misidentified + false {bad_total}; worst |mean| "
+            f"{worst_mean:.4f} px, worst RMS {worst_rms:.4f} px (done-when <= 0.01, <= 0.02)"
+        )
 
 
 def analytic(layout, args, blur, variance, noise_fn, source) -> None:

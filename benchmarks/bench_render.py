@@ -151,27 +151,28 @@ def spp_table() -> None:
     from pipeline.geometry import case_exposures
     from tests.render_helpers import disc_centroids_px, tiny_config
 
-    print("spp  sampler       RMS px   worst px   s per Mpx (tracing)")
-    for sampler in ("net", "independent"):
-        for spp in (1, 2, 4, 8, 16, 64):
-            cfg = tiny_config(distance_m=45.0, principal_point_mm=(0.0, 0.0), x=(0, 1, 1), z=(0, 0, 2),
-                              station_xz=(0.6, 0.0), format_mm=(12.0, 6.0), spp=spp,
-                              render={"sampler": sampler})  # fmt: skip
-            renderer = R.Renderer(cfg)
-            exposure = case_exposures(cfg, cfg.cases[0])[0]
-            errs, secs, pix = [], 0.0, 0
-            for s in range(8):
-                res = renderer.render(exposure, np.random.SeedSequence(100 + s))
-                vis = res.truth["visible"]
-                uv = np.column_stack([res.truth["u_px"], res.truth["v_px"]])[vis]
-                errs.append(disc_centroids_px(res.image, uv, 22.2) - uv)
-                secs += res.seconds_render
-                pix += res.image.size
-            e = np.concatenate(errs)
-            print(
-                f"{spp:>3}  {sampler:<12}{np.sqrt((e**2).mean()):>8.4f}{np.abs(e).max():>10.4f}"
-                f"{secs / pix * 1e6:>12.3f}"
-            )
+    print("spp  sampler      rim spp   RMS px   worst px   s per Mpx (tracing)")
+    rows = [(spp, sampler, 0) for sampler in ("net", "independent") for spp in (1, 2, 4, 8, 16, 64)]
+    rows += [(4, "net", 256), (4, "net", 1024), (4, "net", 4096)]
+    for spp, sampler, edge_spp in rows:
+        cfg = tiny_config(distance_m=45.0, principal_point_mm=(0.0, 0.0), x=(0, 1, 1), z=(0, 0, 2),
+                          station_xz=(0.6, 0.0), format_mm=(12.0, 6.0), spp=spp,
+                          render={"sampler": sampler, "edge_spp": edge_spp})  # fmt: skip
+        renderer = R.Renderer(cfg)
+        exposure = case_exposures(cfg, cfg.cases[0])[0]
+        errs, secs, pix = [], 0.0, 0
+        for s in range(8):
+            res = renderer.render(exposure, np.random.SeedSequence(100 + s))
+            vis = res.truth["visible"]
+            uv = np.column_stack([res.truth["u_px"], res.truth["v_px"]])[vis]
+            errs.append(disc_centroids_px(res.image, uv, 22.2) - uv)
+            secs += res.seconds_render
+            pix += res.image.size
+        e = np.concatenate(errs)
+        print(
+            f"{spp:>3}  {sampler:<12}{edge_spp or '-':>8}{np.sqrt((e**2).mean()):>9.4f}{np.abs(e).max():>10.4f}"
+            f"{secs / pix * 1e6:>12.3f}"
+        )
 
 
 def pitch_table() -> None:

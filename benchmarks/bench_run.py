@@ -3,6 +3,7 @@
     python benchmarks/bench_run.py                 # configs/quick.yaml (target <= 60 s on the 2-core machine)
     python benchmarks/bench_run.py --paper         # configs/paper_table1.yaml, full frame (hours on 2 cores)
     python benchmarks/bench_run.py --paper --roi   # the same with render.roi = true
+    python benchmarks/bench_run.py --paper --single [--roi] --workers 2   # paper_table1_single.yaml
     python benchmarks/bench_run.py --folder RUN    # only summarise the stage stamps of an existing run
 
 Prints the wall time of the whole command and the time each stage took summed over the cases (from the stamps
@@ -37,6 +38,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--paper", action="store_true", help="the 20 published cases instead of configs/quick.yaml")
     ap.add_argument("--roi", action="store_true", help="render only windows around the targets")
+    ap.add_argument("--single", action="store_true", help="with --paper: configs/paper_table1_single.yaml")
     ap.add_argument("--workers", type=int, default=1)
     ap.add_argument("--folder", type=Path, default=None, help="summarise an existing run folder, run nothing")
     args = ap.parse_args()
@@ -44,11 +46,14 @@ def main() -> None:
     if args.folder is not None:
         run_dir, wall = args.folder, None
     else:
-        config = REPO / "configs" / ("paper_table1.yaml" if args.paper else "quick.yaml")
+        name = ("paper_table1_single.yaml" if args.single else "paper_table1.yaml") if args.paper else "quick.yaml"
+        config = REPO / "configs" / name
         tmp = Path(tempfile.mkdtemp(prefix="bench-run-"))
         if args.roi:
             data = yaml.safe_load(config.read_text())
             data.setdefault("render", {})["roi"] = True
+            if "base" in data:  # the copy lives elsewhere: point it at the same base file
+                data["base"] = str((config.parent / data["base"]).resolve())
             config = tmp / f"{config.stem}-roi.yaml"
             config.write_text(yaml.safe_dump(data, sort_keys=False))
         run_dir = tmp / "run"
@@ -59,7 +64,7 @@ def main() -> None:
         wall = time.perf_counter() - t0
     totals = summarise(run_dir)
     n_cases = len(list(run_dir.glob("cases/*/stages/compare.json")))
-    label = args.folder or ("paper" if args.paper else "quick") + (" ROI" if args.roi else " full frame")
+    label = args.folder or config.stem + (" ROI" if args.roi else " full frame")
     print(f"run {label}: {n_cases} cases finished")
     if wall is not None:
         target = "" if args.paper else " (target <= 60 s)"

@@ -8,6 +8,7 @@ simulation:
 compare:
   comparator_sigma_um: 5.0
   comparator_repetitions: 10
+  image_repetitions: 2  # two sensor-noise realisations keep the CI run short
   seed: 7
 test_object:
   planes_y_m: [0, 2, 3]

@@ -54,13 +54,47 @@ def ratio_interval(nu: np.ndarray, level: float = 0.95, nu_sigma: float | None =
     return np.sqrt(stats.f.ppf(a, nu, nu_sigma)), np.sqrt(stats.f.ppf(1 - a, nu, nu_sigma))
 
 
+def ratio_p_value(ratio: np.ndarray, nu: np.ndarray, nu_sigma: float | None = None) -> np.ndarray:
+    """Two-sided p-value (3,) of measured / predicted under the prediction: how often a ratio at least this far
+    from 1 (in the distribution's own tails) arises when the prediction is right. chi2_nu / nu, or F(nu, nu_sigma)
+    when the prediction's sigma was estimated (see ratio_interval)."""
+    r2 = np.asarray(ratio, dtype=float) ** 2
+    nu = np.asarray(nu, dtype=float)
+    if nu_sigma is None:
+        cdf, sf = stats.chi2.cdf(r2 * nu, nu), stats.chi2.sf(r2 * nu, nu)
+    else:
+        cdf, sf = stats.f.cdf(r2, nu, nu_sigma), stats.f.sf(r2, nu, nu_sigma)
+    return np.minimum(1.0, 2.0 * np.minimum(cdf, sf))
+
+
+def calibration(p_values: np.ndarray, level: float = 0.95) -> dict[str, object]:
+    """Across cases, whether the verdicts as a whole behave as they should when every prediction is right.
+
+    p_values: (cases, 3). Per axis the cases are independent, so their p-values are uniform under the
+    predictions: `outside` (3,) counts p < 1 - level (expected (1 - level) x cases each, binomial tail
+    `p_outside` (3,)), and `p_uniform` (3,) is the Kolmogorov-Smirnov test of uniformity. The three axes of
+    one case share the parallax error, so they are not pooled."""
+    p = np.asarray(p_values, dtype=float)
+    n = p.shape[0]
+    outside = (p < 1 - level).sum(axis=0)
+    return {
+        "cases": n,
+        "outside": outside,
+        "expected": (1 - level) * n,
+        "p_outside": stats.binom.sf(outside - 1, n, 1 - level),
+        "p_uniform": np.array([stats.kstest(p[:, k], "uniform").pvalue for k in range(p.shape[1])]),
+    }
+
+
 @dataclass(frozen=True)
 class Verdict:
-    """ratio: (3,) measured / predicted; lo, hi: (3,) its 95 % interval under the prediction; inside: (3,) bool."""
+    """ratio: (3,) measured / predicted; lo, hi: (3,) its 95 % interval under the prediction; inside: (3,) bool;
+    p_value: (3,) two-sided p-value of the ratio under the prediction."""
 
     ratio: np.ndarray
     lo: np.ndarray
     hi: np.ndarray
+    p_value: np.ndarray
 
     @property
     def inside(self) -> np.ndarray:
@@ -85,7 +119,8 @@ def judge(
     measured_m: np.ndarray, predicted_m: np.ndarray, nu: np.ndarray, level: float = 0.95, nu_sigma: float | None = None
 ) -> Verdict:
     lo, hi = ratio_interval(nu, level, nu_sigma)
-    return Verdict(ratio=np.asarray(measured_m) / np.asarray(predicted_m), lo=lo, hi=hi)
+    ratio = np.asarray(measured_m) / np.asarray(predicted_m)
+    return Verdict(ratio=ratio, lo=lo, hi=hi, p_value=ratio_p_value(ratio, nu, nu_sigma))
 
 
 def repetitions_for(nu_one: np.ndarray, halfwidth: float, cap: int, level: float = 0.95) -> int:
@@ -96,6 +131,35 @@ def repetitions_for(nu_one: np.ndarray, halfwidth: float, cap: int, level: float
     z = stats.norm.ppf(0.5 + level / 2)
     need = (z / halfwidth) ** 2 / 2
     return int(min(cap, max(1, np.ceil(need / np.min(nu_one)))))
+
+
+def repetition_correlation(residuals_mm: list[np.ndarray], ids: list[np.ndarray]) -> float:
+    """Fraction of the residual variance that the repetitions share (intra-class correlation, >= 0), from the
+    intersection residuals (N_k, 2k) of each repetition over the points measured in all of them.
+
+    Image-mode repetitions are new sensor-noise realisations of one render: the render's remaining sampling
+    noise and the detector's deterministic residue are the same in each, so K repetitions are worth
+    K / (1 + (K - 1) rho) independent ones. The residual of a point is one number in the normal case (the
+    y-parallax) spread over its coordinates; it is taken along the residuals' main direction. One-way ANOVA:
+    rho = (MSB - MSW) / (MSB + (K - 1) MSW)."""
+    k = len(residuals_mm)
+    if k < 2:
+        return 0.0
+    common = ids[0]
+    for i in ids[1:]:
+        common = np.intersect1d(common, i)
+    if len(common) < 3:
+        return 0.0
+    rows = []
+    for r, i in zip(residuals_mm, ids):
+        pos = {int(t): j for j, t in enumerate(i)}
+        rows.append(r[[pos[int(t)] for t in common]])
+    _, _, vt = np.linalg.svd(np.concatenate(rows), full_matrices=False)
+    s = np.stack([r @ vt[0] for r in rows], axis=1)  # (N, K)
+    n = len(common)
+    msb = k * np.var(s.mean(axis=1), ddof=1)
+    msw = np.sum((s - s.mean(axis=1, keepdims=True)) ** 2) / (n * (k - 1))
+    return float(max(0.0, (msb - msw) / (msb + (k - 1) * msw)))
 
 
 @dataclass(frozen=True)
@@ -121,6 +185,7 @@ class ModeResult:
     errors_mm: np.ndarray
     ids: np.ndarray
     film_errors_um: np.ndarray  # (4N,) detected - true film coordinates of the first repetition
+    repetition_correlation: float = 0.0  # image mode: share of the error variance common to the repetitions
 
 
 Observation = tuple[np.ndarray, np.ndarray]  # ids (N,), film (N, 2, 2): (x, z) in mm on photo 1 and photo 2
@@ -158,9 +223,16 @@ def evaluate(
         film_err.append((film - true_film).ravel())
         per_rep_var.append(np.einsum("nii->ni", lsq.cov_m2))  # unit weight: the dof do not depend on sigma
     nu_sigma = None
+    k = len(observations)
+    k_eff = float(k)
+    rho = 0.0
     if sigma_predict_mm is None:
         res = np.concatenate(residuals)
         sigma_predict_mm, nu_sigma = sigma_from_residuals_mm(res, redundancy=1), len(res)
+        # shared noise makes the repetitions worth fewer: scale every degree of freedom by K_eff / K
+        rho = repetition_correlation(residuals, [o[0] for o in observations])
+        k_eff = k / (1 + (k - 1) * rho)
+        nu_sigma = nu_sigma * k_eff / k
     all_err = np.concatenate(err)
     measured = np.sqrt(np.mean(all_err**2, axis=0)) * 1e3
     measured456 = np.sqrt(np.mean(np.concatenate(err456) ** 2, axis=0)) * 1e3 if normal else np.full(3, np.nan)
@@ -169,7 +241,7 @@ def evaluate(
     mask[ids0] = True
     pred = predict_case(config, case, obj, case_seed(config, case_index), workers, sigma_mm=sigma_predict_mm,
                         measured=mask)  # fmt: skip
-    nu = np.sum([effective_dof(v) for v in per_rep_var], axis=0)
+    nu = np.sum([effective_dof(v) for v in per_rep_var], axis=0) * k_eff / k
     verdict = judge(measured, pred.sigma_mm["covariance"], nu, nu_sigma=nu_sigma)
     return ModeResult(
         mode=mode,
@@ -184,6 +256,7 @@ def evaluate(
         errors_mm=err[0] * 1e3,
         ids=ids0,
         film_errors_um=film_err[0] * 1e3,
+        repetition_correlation=rho,
     )
 
 

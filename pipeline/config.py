@@ -105,14 +105,20 @@ class TestObjectConfig(_Model):
 
 class SensorConfig(_Model):
     """Sensor model applied to the linear rendered image (radiance 1.0 = white target), in this order:
-    Gaussian blur, photon shot noise, read noise, quantisation. Every default leaves the image unchanged."""
+    Gaussian blur, photon shot noise, read noise, quantisation.
+
+    The default is a plain digital sensor at a normal exposure: the white target collects 20,000 electrons
+    (about two thirds of a 10 µm pixel's well), 10 e- read noise, 12-bit output, no blur beyond the pixel's own
+    area (a lens at f/8 blurs by sigma ~0.2 px at 10 µm, under the pixel box's 0.29 px). Its photon noise is
+    what the detector's precision is judged against (the Cramér–Rao bound, docs/detect.md). A noise-free
+    image: `full_well_e: null, read_noise_e: 0, bits: null`."""
 
     blur_sigma_px: float = Field(default=0.0, ge=0, description="optical blur, Gaussian sigma in pixels")
     full_well_e: float | None = Field(
-        default=None, gt=0, description="electrons collected for radiance 1.0; enables Poisson shot noise"
+        default=20000.0, gt=0, description="electrons collected for radiance 1.0; enables Poisson shot noise"
     )
-    read_noise_e: float = Field(default=0.0, ge=0, description="Gaussian read noise sigma in electrons")
-    bits: int | None = Field(default=None, ge=1, le=24, description="quantise to this many bits (DN / (2^bits - 1))")
+    read_noise_e: float = Field(default=10.0, ge=0, description="Gaussian read noise sigma in electrons")
+    bits: int | None = Field(default=12, ge=1, le=24, description="quantise to this many bits (DN / (2^bits - 1))")
 
     @model_validator(mode="after")
     def _read_noise_needs_gain(self) -> SensorConfig:
@@ -132,6 +138,14 @@ class RenderConfig(_Model):
     """How the render stage turns the test object and the stations into images (docs/render.md)."""
 
     spp: int = Field(default=4, ge=1, le=1024, description="samples per pixel, a power of two")
+    edge_spp: int = Field(
+        default=1024,
+        ge=0,
+        le=16384,
+        description="samples per pixel on the pixels a disc rim crosses (a power of two; 0 or <= spp: off). "
+        "Only they carry the render's sampling noise and the centre information, so a few percent of the "
+        "pixels take it from 0.013 px to below the sensor's bound (docs/render.md)",
+    )
     sampler: Literal["net", "independent"] = Field(
         default="net",
         description="net: per-pixel scrambled jittered Hammersley (0,m,2)-net, edge error ~1/spp; "
@@ -146,10 +160,10 @@ class RenderConfig(_Model):
     seed: int = Field(default=0, ge=0)
     sensor: SensorConfig = SensorConfig()
 
-    @field_validator("spp")
+    @field_validator("spp", "edge_spp")
     @classmethod
     def _power_of_two(cls, v: int) -> int:
-        if v & (v - 1):
+        if v and v & (v - 1):
             lower = 1 << (v.bit_length() - 1)
             raise ValueError(f"expected a power of two (the sample net needs it), e.g. {lower} or {2 * lower}")
         return v
@@ -372,13 +386,34 @@ def parse_config(data: Any, source: str = "<config>") -> Config:
         raise ConfigError(f"{source}: invalid configuration\n  " + "\n  ".join(lines)) from None
 
 
-def load_config(path: str | Path) -> Config:
-    """Read and validate a YAML config file."""
-    path = Path(path)
+def _merged(base: dict, over: dict) -> dict:
+    """`over` on top of `base`, mappings merged key by key, anything else (lists too) replaced."""
+    out = dict(base)
+    for k, v in over.items():
+        out[k] = _merged(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+    return out
+
+
+def _read_yaml(path: Path, chain: tuple[Path, ...] = ()) -> dict:
+    """The YAML mapping of a config file, with `base: OTHER.yaml` (relative to the file) read first and this
+    file's keys merged over it, so that a variant of a config states only what differs."""
     if not path.is_file():
         raise ConfigError(f"{path}: expected a YAML config file, found nothing there; fix: check the path")
+    if path.resolve() in chain:
+        raise ConfigError(f"{path}: `base:` chain loops back to itself; fix: point base at another config")
     try:
         data = yaml.safe_load(path.read_text(encoding="utf-8"))
     except yaml.YAMLError as exc:
         raise ConfigError(f"{path}: not valid YAML ({exc}); fix: correct the syntax at the position shown") from None
-    return parse_config(data, source=str(path))
+    if not isinstance(data, dict) or "base" not in data:
+        return data
+    base = data.pop("base")
+    if not isinstance(base, str):
+        raise ConfigError(f"{path}: base: expected the path of another config file, found {base!r}")
+    return _merged(_read_yaml(path.parent / base, chain + (path.resolve(),)), data)
+
+
+def load_config(path: str | Path) -> Config:
+    """Read and validate a YAML config file (with its `base:` config, if it names one)."""
+    path = Path(path)
+    return parse_config(_read_yaml(path), source=str(path))

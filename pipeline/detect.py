@@ -160,6 +160,7 @@ class DetectSettings:
 
     min_marker_side_px: float = 16.0
     annulus_px: float = 4.0
+    reselect_px: float = 1.5  # refit on a band placed on the fitted edge when it lies this far (px) from the predicted
     corner_refine: str = "subpix"  # ArUco corner refinement: "subpix" or "none"
     max_radius_error: float = 0.10  # |fitted / predicted radius - 1|
     max_centre_shift: float = 0.15  # |fitted - predicted centre| in units of the predicted radius (plus 1.5 px)
@@ -442,10 +443,12 @@ def fit_disc(
     from scipy.optimize import least_squares
 
     params = np.array([centre0[0], centre0[1], m0[0, 0], m0[0, 1], m0[1, 1], background0, contrast0, 0.5])
+    placed = params.copy()  # the ellipse the pixel band is placed on
     band = settings.annulus_px
-    for _attempt in range(2):
+    widened = False
+    for _attempt in range(5):
         outer = min(band, outer_limit_px)
-        pix = _annulus(image, params[:2], params[2:5].take([0, 1, 1, 2]).reshape(2, 2), band, outer)
+        pix = _annulus(image, placed[:2], placed[2:5].take([0, 1, 1, 2]).reshape(2, 2), band, outer)
         if pix is None:
             return None
         u, v, val = pix
@@ -457,10 +460,27 @@ def fit_disc(
         )  # fmt: skip
         params = res.x
         params[7] = abs(params[7])
-        # a wider edge than the band assumed: widen the band to 3.5 edge widths and refit once
-        if 3.5 * params[7] + 1.0 <= band:
+        # a wider edge than the band assumed: widen the band to 3.5 edge widths and refit, once (a fit that
+        # runs away in the edge width — a bad target — would otherwise grow the band, and the cost, each time)
+        widen = not widened and 3.5 * params[7] + 1.0 > band
+        # the band was placed on a prediction far from the fitted edge (a partly hidden marker gives a poor
+        # homography: 5.5 px off in the paper renders), so one side of the edge was barely in it and the fit
+        # was biased by 0.2 px: place the band on the fitted edge and refit
+        # (once re-placed, until the band sits on its own fit to 0.05 px, so that no trace of the poor
+        # prediction is left in the choice of pixels)
+        moved = np.max(np.abs(edge_distance_px(params, u, v)[0] - edge_distance_px(placed, u, v)[0]))
+        if not widen and moved <= (settings.reselect_px if _attempt == 0 else 0.05):
             break
-        band = 3.5 * params[7] + 1.0
+        # a fit far from the predicted size is rejected below whatever its band: do not chase it
+        size = math.sqrt(abs(params[2] * params[4] - params[3] ** 2) / abs(m0[0, 0] * m0[1, 1] - m0[0, 1] ** 2))
+        if not 0.5 <= size <= 2.0:
+            break
+        if widen:
+            band, widened = 3.5 * params[7] + 1.0, True
+        placed = params.copy()
+        # restart the edge width where the first fit started: near zero (unblurred renders) the model's
+        # derivative in it vanishes and LM can stall in a shallow minimum (measured: 0.012 vs 0.007 px)
+        params[7] = max(params[7], 0.5)
     resid = disc_model(params, u, v) - val
     dof = max(len(u) - len(params), 1)
     sigma2 = float(resid @ resid) / dof
@@ -922,6 +942,20 @@ def sensor_of(config):
     return blur, lambda mu: sensor_variance(mu, fw, rn, bits)
 
 
+def crlb_of(config):
+    """crlb_fn(radius_px) -> per-axis bound for a disc in this config's images (render sensor, scene radiance), or
+    None when the config's sensor has no noise to bound."""
+    from .targets import scene_description
+
+    radiance = scene_description().get("radiance", {"white": 1.0, "black": 0.0})
+    black = float(radiance["black"])
+    contrast = float(radiance["white"]) - black
+    blur, variance = sensor_of(config)
+    if variance is None:
+        return None
+    return lambda r: crlb_disc_px(r, black, contrast, blur, variance)
+
+
 def main(
     config_path: str | Path,
     run_dir: str | Path,
@@ -941,7 +975,7 @@ def main(
     from .render import (
         film_geometry,  # the render stage's pixel ↔ film convention, not a second copy
     )
-    from .targets import plate_layout, scene_description
+    from .targets import plate_layout
 
     config = load_config(config_path)
     run_dir = Path(run_dir)
@@ -958,8 +992,6 @@ def main(
             raise DetectError(f"--case: expected names from {config_path} ({', '.join(names)}), found {unknown}")
     layout = plate_layout(config.test_object)
     n_targets = len(build_test_object(config.test_object).target_id)
-    radiance = scene_description().get("radiance", {"white": 1.0, "black": 0.0})
-    contrast = float(radiance["white"]) - float(radiance["black"])
     blur, variance = sensor_of(config)
 
     todo = []
@@ -1001,13 +1033,7 @@ def main(
                             "megapixels_per_s": image.size / 1e6 / seconds})  # fmt: skip
                 truth = read_truth(folder / "truth.csv")
                 if truth is not None:
-                    crlb = None
-                    if variance is not None:
-
-                        def crlb(r, black=float(radiance["black"])):
-                            return crlb_disc_px(r, black, contrast, blur, variance)
-
-                    row.update(evaluate(result, truth, film.pitch_mm * 1e3, crlb))
+                    row.update(evaluate(result, truth, film.pitch_mm * 1e3, crlb_of(config)))
                 else:
                     row.update({"n_detected": len(result.detections), "n_rejected": len(result.rejections)})
                 row["error"] = ""

@@ -45,8 +45,8 @@ NEAR_CLIP_M, FAR_CLIP_M = 0.01, 1.0e4
 
 # Samples traced per JIT kernel launch: bounds memory (~40 B per sample) and paces the progress bar.
 CHUNK_SAMPLES = 1 << 23
-# Samples per pixel traced inside one kernel (unrolled); more are summed over several kernels.
-UNROLL = 8
+# Mixed into the seed of the disc-rim pass so that its samples are independent of the first pass's.
+EDGE_SEED_SALT = 0x2545F491
 
 
 def _pcg(v):
@@ -65,8 +65,16 @@ def _undistorted_position(fx, fy, film: FilmGeometry, dist: Distortion):
     return (u_ideal - MITSUBA_TO_OPENCV_PX) / film.width_px, (v_ideal - MITSUBA_TO_OPENCV_PX) / film.height_px
 
 
-def _bit_reverse(i: int, bits: int) -> int:
-    return int(f"{i:0{bits}b}"[::-1], 2) if bits else 0
+def _bit_reverse(v, bits: int):
+    """The low `bits` bits of Dr.Jit UInt32 array v in reverse order (v < 2^bits)."""
+    if bits == 0:
+        return v & 0
+    v = ((v >> 1) & 0x55555555) | ((v & 0x55555555) << 1)
+    v = ((v >> 2) & 0x33333333) | ((v & 0x33333333) << 2)
+    v = ((v >> 4) & 0x0F0F0F0F) | ((v & 0x0F0F0F0F) << 4)
+    v = ((v >> 8) & 0x00FF00FF) | ((v & 0x00FF00FF) << 8)
+    v = (v >> 16) | (v << 16)
+    return v >> (32 - bits)
 
 
 class RenderError(PipelineError):
@@ -279,6 +287,38 @@ def roi_windows(
     return out
 
 
+def disc_rim_pixels(
+    obj: TestObject, exposure: Exposure, film: FilmGeometry, layout: PlateLayout, spacing_px: float = 1.0 / 16
+) -> np.ndarray:
+    """Flat Mitsuba pixel indices (n,) uint32, sorted, of the pixels a projected disc rim crosses (lens
+    distortion included): the only pixels where a box-filtered render has sampling noise (a pixel wholly
+    inside or outside a disc is exact at any spp) and where the centre information is. Rim points every
+    `spacing_px` mark their pixel; a rim clipping a pixel corner along a shorter chord covers < spacing^2 / 2
+    of it and is left at the base spp."""
+    coarse = _plate_points_m(obj.points_m, _disc_rim_m(layout, 8))
+    cuv, cdepth = project_px(exposure, film, coarse.reshape(-1, 3))
+    cuv, cdepth = cuv.reshape(-1, 8, 2), cdepth.reshape(-1, 8)
+    marks = []
+    for k in range(len(obj.points_m)):
+        if not (cdepth[k] > 0).all():
+            continue
+        lo, hi = cuv[k].min(axis=0), cuv[k].max(axis=0)
+        if hi[0] < -1 or hi[1] < -1 or lo[0] > film.width_px or lo[1] > film.height_px:
+            continue
+        radius_px = 0.5 * float(np.max(hi - lo))
+        n = int(min(max(64, math.ceil(2 * math.pi * radius_px / spacing_px)), 1 << 17))
+        rim = _plate_points_m(obj.points_m[k : k + 1], _disc_rim_m(layout, n))[0]
+        uv, _ = project_px(exposure, film, rim)
+        # OpenCV u = Mitsuba - 0.5: the Mitsuba pixel holding OpenCV point u is floor(u + 0.5)
+        col = np.floor(uv[:, 0] + 0.5).astype(np.int64)
+        row = np.floor(uv[:, 1] + 0.5).astype(np.int64)
+        keep = (row >= 0) & (row < film.height_px) & (col >= 0) & (col < film.width_px)
+        marks.append(np.unique(row[keep] * film.width_px + col[keep]))
+    if not marks:
+        return np.zeros(0, dtype=np.uint32)
+    return np.unique(np.concatenate(marks)).astype(np.uint32)
+
+
 # ---------------------------------------------------------------------------------------------- sensor
 
 
@@ -466,6 +506,9 @@ class Renderer:
         check_camera(exposure.camera, self.variant)
         scene, params = self.scene(exposure.camera, film)
         self._camera = exposure.camera
+        # the ray frame of trace_pixels: world direction = world_from_cam @ (x_px, -c_px, z_px)
+        self._origin_world = WORLD_FROM_OBJECT @ exposure.position_m
+        self._world_from_cam = WORLD_FROM_OBJECT @ np.asarray(exposure.cam_from_object, dtype=float).T
         m = np.eye(4)
         m[:3, :3] = mitsuba_to_world(exposure.cam_from_object)
         m[:3, 3] = WORLD_FROM_OBJECT @ exposure.position_m
@@ -497,69 +540,110 @@ class Renderer:
             for x0, y0, w, h, _tid in windows:
                 mask[y0 : y0 + h, x0 : x0 + w] = True
             pixels = np.flatnonzero(mask).astype(np.uint32)
+        rc = self.render_config
         image = np.zeros(film.height_px * film.width_px, dtype=np.float32)
         n_pix = image.size if pixels is None else len(pixels)
-        chunk = max(1, CHUNK_SAMPLES // self.render_config.spp)
-        t_render = 0.0
-        for start in range(0, n_pix, chunk):
-            stop = min(start + chunk, n_pix)
-            idx = np.arange(start, stop, dtype=np.uint32) if pixels is None else pixels[start:stop]
-            t0 = time.perf_counter()
-            image[idx] = self.trace_pixels(scene, film, idx, seed)
-            t_render += time.perf_counter() - t0
-            if progress is not None:
-                progress(stop / n_pix)
-        return image.reshape(film.height_px, film.width_px), t_render, n_pix * self.render_config.spp
+        edge = np.zeros(0, dtype=np.uint32)
+        if rc.edge_spp > rc.spp:
+            edge = disc_rim_pixels(self.obj, exposure, film, self.layout)
+            if pixels is not None:
+                edge = edge[np.isin(edge, pixels, assume_unique=True)]
+        # (pixel indices or None = a range, spp, seed): the whole set at spp, then the rim pixels again at
+        # edge_spp with their own seed, replacing the first estimate
+        passes = [(pixels, n_pix, rc.spp, seed)]
+        if len(edge):
+            passes.append((edge, len(edge), rc.edge_spp, seed ^ EDGE_SEED_SALT))
+        total = sum(n * spp for _, n, spp, _ in passes)
+        t_render, done = 0.0, 0
+        for pix, n, spp, pass_seed in passes:
+            chunk = max(1, CHUNK_SAMPLES // spp)
+            for start in range(0, n, chunk):
+                stop = min(start + chunk, n)
+                idx = np.arange(start, stop, dtype=np.uint32) if pix is None else pix[start:stop]
+                t0 = time.perf_counter()
+                image[idx] = self.trace_pixels(scene, film, idx, pass_seed, spp)
+                t_render += time.perf_counter() - t0
+                done += (stop - start) * spp
+                if progress is not None:
+                    progress(done / total)
+        return image.reshape(film.height_px, film.width_px), t_render, total
 
-    def trace_pixels(self, scene, film: FilmGeometry, pixel_index: np.ndarray, seed: int) -> np.ndarray:
+    def trace_pixels(
+        self, scene, film: FilmGeometry, pixel_index: np.ndarray, seed: int, spp: int | None = None
+    ) -> np.ndarray:
         """(n,) float32 box-filtered radiance of the pixels with flat indices `pixel_index` (n,) uint32
         (index = row * width + column, Mitsuba pixel [col, col+1) x [row, row+1)).
 
         Sample positions: `spp` (a power of two) per pixel on a jittered Hammersley set, digit-scrambled per
         pixel (a (0, m, 2)-net: stratified along x, y and every elementary interval, so edge estimates converge
         ~1/spp like multijitter), from a counter-based hash of (seed, pixel, sample): nothing depends on where
-        the pixel sits in the wavefront. One lane per pixel traces its samples in a fixed order (no atomics),
-        so the result is bitwise reproducible.
+        the pixel sits in the wavefront. `spp` defaults to the config's (the rim pass asks for edge_spp). One
+        lane per sample, summed per pixel in a fixed order on the host (no atomics), so the result is bitwise
+        reproducible.
         """
         import drjit as dr
 
         mi = self.mi
-        spp = self.render_config.spp
+        spp = spp or self.render_config.spp
         bits = spp.bit_length() - 1
-        u32, f32 = mi.UInt32, mi.Float
-        p = u32(pixel_index)
-        key = _pcg(p ^ _pcg(u32(seed)))
-        scr_x = _pcg(key ^ u32(0x68E31DA4)) & (spp - 1)
-        scr_y = _pcg(key ^ u32(0xB5297A4D)) & (spp - 1)
-        col = f32(p % film.width_px)
-        row = f32(p // film.width_px)
-        sensor = scene.sensors()[0]
-        dist = film_camera = None
-        if has_distortion(self._camera):
-            dist, film_camera = self._camera.distortion, film
+        u32, i32, f32 = mi.UInt32, mi.Int32, mi.Float
+        dist = has_distortion(self._camera)
         to_unit = 1.0 / 16777216.0  # 24 random bits -> [0, 1)
-        total = np.zeros(len(pixel_index), dtype=np.float64)
-        for g0 in range(0, spp, UNROLL):
-            acc = f32(0.0)
-            for j in range(g0, min(g0 + UNROLL, spp)):
-                h1 = _pcg(key + j)
-                h2 = _pcg(h1 ^ u32(0x1B56C4E9))
-                jx, jy = f32(h1 >> 8) * to_unit, f32(h2 >> 8) * to_unit
-                if self.render_config.sampler == "net":
-                    fx = (col + (f32(scr_x ^ j) + jx) / spp) / film.width_px
-                    fy = (row + (f32(scr_y ^ _bit_reverse(j, bits)) + jy) / spp) / film.height_px
-                else:  # independent
-                    fx, fy = (col + jx) / film.width_px, (row + jy) / film.height_px
-                if dist is not None:
-                    fx, fy = _undistorted_position(fx, fy, film_camera, dist)
-                ray, weight = sensor.sample_ray(0.0, 0.5, mi.Point2f(fx, fy), mi.Point2f(0.5, 0.5))
-                # What the path integrator with max_depth 1 computes, without its unused machinery: the
-                # radiance of the first surface hit (only emitters are bright; nothing is lit).
-                si = scene.ray_intersect(ray)
-                acc += mi.luminance(si.emitter(scene).eval(si, si.is_valid()) * weight)
-            dr.eval(acc)
-            total += acc.numpy()
-        return (total / spp).astype(np.float32)
+        # Rays are made here, not by the perspective sensor: Mitsuba's float32 camera transform shrank the
+        # image by 1.2e-7 (measured: 0.0007 px at 5700 px from the centre of a P-31 frame, the largest
+        # systematic error left in the renders). In pixel units the pinhole ray through a sample is
+        # (x_px, -c_px, z_px) in the camera frame, with c_px a whole number for these cameras and
+        # x_px = (column - a0) + (sample offset - a1) summed from an exact integer and a small fraction.
+        c_px = float(self._camera.principal_distance_mm / film.pitch_mm)
+        a0 = math.floor(film.cx_px + 0.5)
+        b0 = math.floor(film.cy_px + 0.5)
+        a1, b1 = film.cx_px + 0.5 - a0, film.cy_px + 0.5 - b0
+        rot = self._world_from_cam
+        origin = mi.Point3f(*(float(v) for v in self._origin_world))
+        out = np.zeros(len(pixel_index), dtype=np.float64)
+        per_launch = max(1, CHUNK_SAMPLES // spp)
+        # One lane per (pixel, sample), the sample number j a lane variable: one compiled kernel per launch
+        # whatever spp is (with j a Python constant, 1024 spp meant 128 kernels of a few thousand lanes each,
+        # 100x slower). Lane sums are taken in float64 in a fixed order, so the result is bitwise reproducible.
+        for s0 in range(0, len(pixel_index), per_launch):
+            chunk = np.ascontiguousarray(pixel_index[s0 : s0 + per_launch], dtype=np.uint32)
+            lane = dr.arange(u32, len(chunk) * spp)
+            j = lane & (spp - 1)
+            p = dr.gather(u32, u32(chunk), lane >> bits)
+            key = _pcg(p ^ _pcg(u32(seed)))
+            col = p % film.width_px
+            row = p // film.width_px
+            h1 = _pcg(key + j)
+            h2 = _pcg(h1 ^ u32(0x1B56C4E9))
+            jx, jy = f32(h1 >> 8) * to_unit, f32(h2 >> 8) * to_unit
+            if self.render_config.sampler == "net":
+                scr_x = _pcg(key ^ u32(0x68E31DA4)) & (spp - 1)
+                scr_y = _pcg(key ^ u32(0xB5297A4D)) & (spp - 1)
+                sx = (f32(scr_x ^ j) + jx) / spp
+                sy = (f32(scr_y ^ _bit_reverse(j, bits)) + jy) / spp
+            else:  # independent
+                sx, sy = jx, jy
+            if dist:
+                fx, fy = _undistorted_position((f32(col) + sx) / film.width_px, (f32(row) + sy) / film.height_px,
+                                               film, self._camera.distortion)  # fmt: skip
+                x_px = fx * film.width_px - (film.cx_px + 0.5)
+                z_px = (film.cy_px + 0.5) - fy * film.height_px
+            else:
+                x_px = f32(i32(col) - a0) + (sx - a1)
+                z_px = f32(b0 - i32(row)) + (b1 - sy)
+            d = mi.Vector3f(
+                rot[0, 0] * x_px - rot[0, 1] * c_px + rot[0, 2] * z_px,
+                rot[1, 0] * x_px - rot[1, 1] * c_px + rot[1, 2] * z_px,
+                rot[2, 0] * x_px - rot[2, 1] * c_px + rot[2, 2] * z_px,
+            )
+            ray = mi.Ray3f(origin, dr.normalize(d))
+            # What the path integrator with max_depth 1 computes, without its unused machinery: the
+            # radiance of the first surface hit (only emitters are bright; nothing is lit).
+            si = scene.ray_intersect(ray)
+            value = mi.luminance(si.emitter(scene).eval(si, si.is_valid()))
+            dr.eval(value)
+            out[s0 : s0 + len(chunk)] = value.numpy().astype(np.float64).reshape(len(chunk), spp).sum(axis=1)
+        return (out / spp).astype(np.float32)
 
     def _render_scalar(self, scene, params, film, seed, windows, progress):
         mi, spp = self.mi, self.render_config.spp

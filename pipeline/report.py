@@ -282,6 +282,7 @@ def mode_columns(prefix: str, m) -> dict[str, object]:
         f"{prefix}repetitions": m.repetitions,
         f"{prefix}sigma_image_um": m.sigma_image_um,
         f"{prefix}sigma_image_truth_um": m.sigma_image_truth_um,
+        f"{prefix}repetition_correlation": m.repetition_correlation,
     }
     for k, a in enumerate(AXES):
         row[f"{prefix}measured_{a}_mm"] = float(m.measured_mm[k])
@@ -295,13 +296,16 @@ def mode_columns(prefix: str, m) -> dict[str, object]:
     for k, a in enumerate(AXES):
         row[f"{prefix}ratio_lo_{a}"] = float(m.verdict.lo[k])
         row[f"{prefix}ratio_hi_{a}"] = float(m.verdict.hi[k])
+    for k, a in enumerate(AXES):
+        row[f"{prefix}p_{a}"] = float(m.verdict.p_value[k])
     row[f"{prefix}verdict"] = m.verdict.words
     return row
 
 
 MODE_TEXT = {
     "image": "image mode: the detections as they are; predictions at the image σ estimated without truth from the "
-    "intersection residuals (y-parallaxes); interval from F(ν, ν_σ)",
+    "intersection residuals (y-parallaxes); interval from F(ν, ν_σ), its degrees of freedom scaled by the "
+    "repetitions' effective number K / (1 + (K − 1) ρ), ρ their shared share of the residual variance",
     "comparator": "comparator mode: N(0, σ) added to the detected film coordinates (the paper's simulation through "
     "real images); predictions at √(σ² + σ̂²), σ̂ the detector's own error; interval from χ²_ν",
 }
@@ -314,9 +318,9 @@ def _mode_table(outcomes, mode: str) -> list[str]:
     out = [f"### {MODE_TEXT[mode]}", ""]
     out.append(
         "| case | points × reps | σ used (µm) | σ vs truth (µm) | measured X / Y / Z (mm) | covariance X / Y / Z (mm) "
-        "| measured / covariance | 95 % interval | verdict |"
+        "| measured / covariance | 95 % interval | p | verdict |"
     )
-    out.append("|---|---|---|---|---|---|---|---|---|")
+    out.append("|---|---|---|---|---|---|---|---|---|---|")
     for o in rows:
         m = o.modes[mode]
         v = m.verdict
@@ -325,9 +329,23 @@ def _mode_table(outcomes, mode: str) -> list[str]:
             f"{' / '.join(_f(x, 3) for x in m.measured_mm)} | "
             f"{' / '.join(_f(x, 3) for x in m.predicted_mm['covariance'])} | "
             f"{' / '.join(_f(x, 3) for x in v.ratio)} | "
-            f"{' / '.join(f'{a:.2f}–{b:.2f}' for a, b in zip(v.lo, v.hi))} | {v.words} |"
+            f"{' / '.join(f'{a:.2f}–{b:.2f}' for a, b in zip(v.lo, v.hi))} | "
+            f"{' / '.join(f'{x:.2g}' for x in v.p_value)} | {v.words} |"
         )
     out.append("")
+    if len(rows) >= 2:
+        from .compare import calibration
+
+        cal = calibration(np.array([o.modes[mode].verdict.p_value for o in rows]))
+        out.append(
+            f"All cases together (p = two-sided p-value of each ratio under its prediction): outside the 95 % "
+            f"interval X / Y / Z: {' / '.join(str(int(x)) for x in cal['outside'])} of {cal['cases']} cases "
+            f"({cal['expected']:.1f} expected by chance per axis; binomial tail p "
+            f"{' / '.join(f'{x:.2g}' for x in cal['p_outside'])}); uniformity of the p-values (Kolmogorov–Smirnov) "
+            f"p {' / '.join(f'{x:.2g}' for x in cal['p_uniform'])}. Small values here say the predictions are "
+            "off as a whole, not by the chance of one case."
+        )
+        out.append("")
     out.append("measured / predicted for every model (X / Y / Z):")
     out.append("")
     methods = list(rows[0].modes[mode].predicted_mm)

@@ -133,11 +133,13 @@ class _Detector:
         self.n_targets = len(build_test_object(config.test_object).target_id)
         self.intrinsics = detect.Intrinsics.of(camera, self.film)
 
-    def rows(self, image: np.ndarray) -> list[dict[str, object]]:
+    def detect(self, image: np.ndarray):
+        """(ImageDetections, detections.csv rows, seconds)."""
         from . import detect
 
+        t0 = time.perf_counter()
         result = detect.detect_image(image, self.layout, self.n_targets, intrinsics=self.intrinsics)
-        return detect.detection_rows(result, self.film)
+        return result, detect.detection_rows(result, self.film), time.perf_counter() - t0
 
 
 def _image_repetitions(config: Config, ci: int, obs0, obj) -> int:
@@ -171,7 +173,7 @@ def _stage_detect(config: Config, ci: int, folder: Path) -> list:
     """Detections of every repetition: repetition 0 on the rendered image.exr, the others on new sensor-noise
     realisations of the same noise-free render (the sensor model is post-processing, so no re-render is needed).
     Returns the observations (ids, film) per repetition; tables are cached as detections[_repK].csv."""
-    from . import render, runfolder
+    from . import detect, render, runfolder
     from .geometry import build_test_object
 
     obj = build_test_object(config.test_object)
@@ -192,8 +194,19 @@ def _stage_detect(config: Config, ci: int, folder: Path) -> list:
             image = render.read_exr(exp / "image.exr")
         else:
             image = render.sensor_realisation(exp, config, ci, names.index(name), rep)
-        rows = detector.rows(image)
+        result, rows, seconds = detector.detect(image)
         runfolder.write_csv(path, rows) if rows else runfolder.write_text(path, "target_id,x_mm,z_mm\n")
+        if rep == 0:
+            # the detect stage's precision against truth (as `pipeline detect` reports it), kept per exposure
+            # so that the run's detect_summary.csv needs no second detection
+            runfolder.write_csv(exp / "rejections.csv", detect.rejection_rows(result)) if result.rejections else None
+            truth = detect.read_truth(exp / "truth.csv")
+            precision = {"case": config.cases[ci].name, "exposure": name, "image": "image.exr",
+                         "seconds": round(seconds, 3), "megapixels_per_s": image.size / 1e6 / seconds}  # fmt: skip
+            if truth is not None:
+                precision.update(detect.evaluate(result, truth, detector.film.pitch_mm * 1e3, detect.crlb_of(config)))
+            precision["error"] = ""
+            runfolder.write_text(exp / "precision.json", json.dumps(precision, indent=1) + "\n")
         runfolder.write_text(key, json.dumps(stamp) + "\n")
         return _table(rows)
 
@@ -350,6 +363,26 @@ def main(
     return run_dir
 
 
+def write_detect_summary(config: Config, run_dir: Path) -> None:
+    """detect_summary.csv and detect_report.md of the run (the detect stage's precision per exposure against
+    truth, from each exposure's precision.json), as `pipeline detect` writes them."""
+    from . import detect, runfolder
+
+    summary = []
+    for ci in range(len(config.cases)):
+        for path in sorted(case_dir(run_dir, config, ci).glob("*/precision.json")):
+            summary.append(json.loads(path.read_text(encoding="utf-8")))
+    if not summary:
+        return
+    columns: dict[str, None] = {}
+    for row in summary:
+        columns.update(dict.fromkeys(row))
+    runfolder.write_csv(run_dir / "detect_summary.csv", [{c: row.get(c, "") for c in columns} for row in summary])
+    blur, variance = detect.sensor_of(config)
+    report = detect.report_markdown(config, summary, blur, variance is not None)
+    runfolder.write_text(run_dir / "detect_report.md", report)
+
+
 def write_report(config: Config, run_dir: Path, outcomes: list[CaseOutcome]) -> None:
     """comparison.csv, figures/, report.md and the self-contained report.html."""
     from . import figures, report, runfolder
@@ -367,6 +400,7 @@ def write_report(config: Config, run_dir: Path, outcomes: list[CaseOutcome]) -> 
         row["error"] = o.error
         rows.append(row)
     runfolder.write_csv(run_dir / "comparison.csv", rows)
+    write_detect_summary(config, run_dir)
 
     images: dict[str, bytes] = {}
     captions: list[tuple[str, str]] = []

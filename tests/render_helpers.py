@@ -12,6 +12,9 @@ from pipeline.config import Config, parse_config
 REPO = Path(__file__).resolve().parent.parent
 
 
+IDEAL_SENSOR = {"full_well_e": None, "read_noise_e": 0.0, "bits": None}
+
+
 def tiny_config(
     *,
     principal_point_mm=(0.3, -0.2),
@@ -43,7 +46,8 @@ def tiny_config(
                 "principal_point_mm": list(principal_point_mm),
             }
         },
-        "render": {"spp": spp, **(render or {})},
+        # geometry tests want the exact render: the ideal sensor unless a test asks for one
+        "render": {"spp": spp, "sensor": IDEAL_SENSOR, **(render or {})},
         "cases": [
             {
                 "name": "t",

@@ -39,6 +39,9 @@ def test_minimal_config_gets_the_documented_defaults():
     assert (cam.principal_distance_mm, cam.format_mm) == (64.0, (80.0, 60.0))
     assert cfg.camera("P-31").format_mm == (117.0, 90.0)
     assert len(cfg.test_object.x_m.values()) == 25 and len(cfg.test_object.z_m.values()) == 8
+    sensor = cfg.render.sensor
+    assert (sensor.full_well_e, sensor.read_noise_e, sensor.bits, sensor.blur_sigma_px) == (20000.0, 10.0, 12, 0.0)
+    assert (cfg.render.spp, cfg.render.edge_spp) == (4, 1024)
 
 
 def test_custom_camera_from_a_preset_overrides_fields():
@@ -96,6 +99,32 @@ def test_file_level_errors(tmp_path):
     lst.write_text(yaml.safe_dump([1, 2]))
     with pytest.raises(ConfigError, match=r"expected a mapping at the top level .* found list"):
         load_config(lst)
+
+
+def test_a_config_states_only_what_differs_from_its_base(tmp_path):
+    (tmp_path / "parent.yaml").write_text(yaml.safe_dump(MINIMAL | {"compare": {"seed": 3, "comparator_sigma_um": 4}}))
+    child = tmp_path / "child.yaml"
+    child.write_text("base: parent.yaml\nname: child\ncompare: {image_repetitions: 1}\n")
+    cfg = load_config(child)
+    assert cfg.name == "child" and len(cfg.cases) == len(MINIMAL["cases"])
+    # mappings merge key by key: the base's compare settings stay, the child's are added
+    assert (cfg.compare.seed, cfg.compare.comparator_sigma_um, cfg.compare.image_repetitions) == (3, 4.0, 1)
+    loop = tmp_path / "loop.yaml"
+    loop.write_text("base: loop.yaml\n")
+    with pytest.raises(ConfigError, match="loops back"):
+        load_config(loop)
+    lost = tmp_path / "lost.yaml"
+    lost.write_text("base: nowhere.yaml\n")
+    with pytest.raises(ConfigError, match="nowhere.yaml: expected a YAML config file"):
+        load_config(lost)
+
+
+def test_paper_single_config_is_the_paper_config_with_one_image_repetition():
+    from pathlib import Path
+
+    configs = Path(__file__).resolve().parent.parent / "configs"
+    paper, single = load_config(configs / "paper_table1.yaml"), load_config(configs / "paper_table1_single.yaml")
+    assert single.compare.image_repetitions == 1 and single.cases == paper.cases and single.render == paper.render
 
 
 def test_yaml_tags_are_not_executed(tmp_path):

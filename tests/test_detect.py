@@ -211,3 +211,23 @@ def test_occlusion_truth_flags_the_far_plane_not_the_near_one(paper_config):
     disc, marker = occlusion(np.array([-1.0, 45.0, 2.0]), obj.points_m, obj.plane, obj.planes_y_m, layout)
     assert not (disc | marker)[obj.plane == 2].any()
     assert (disc | marker)[obj.plane == 0].any()
+
+
+@pytest.mark.parametrize("offset_px, scale", [((4.3, 3.5), 1.09), ((-2.0, 5.0), 0.93)])
+def test_fit_from_a_poor_prediction_places_its_band_on_the_fitted_edge(layout, offset_px, scale):
+    # a partly hidden marker gave a homography whose disc ellipse was 5.5 px off and 9 % too large in the paper
+    # renders; the band placed there biased the centre by 0.2 px until it was re-placed on the fitted edge
+    rho = 43.4
+    plate = synthetic.PlateInstance(7, synthetic.fronto_parallel((150.3, 150.7), rho / layout.disc_radius_m))
+    clean = synthetic.synthetic_image((300, 300), layout, [plate]).astype(np.float32)
+    settings = detect.DetectSettings()
+    diff = []
+    for seed in range(6):
+        image = clean + 0.03 * np.random.default_rng(seed).standard_normal(clean.shape).astype(np.float32)
+        args = dict(outer_limit_px=17.0, background0=0.0, contrast0=1.0)
+        poor = detect.fit_disc(image, plate.centre_px + np.array(offset_px), np.eye(2) * rho * scale, settings, **args)
+        good = detect.fit_disc(image, plate.centre_px + 0.1, np.eye(2) * rho, settings, **args)
+        diff.append(poor.centre_px - good.centre_px)
+    # the same band as from a good prediction, hence the same estimate (before the fix: 0.01-0.02 px apart,
+    # against a centre error of 0.003 px at this noise)
+    assert np.abs(diff).max() <= 0.001

@@ -103,27 +103,30 @@ def test_exr_round_trip_is_bitwise_and_writes_are_atomic(tmp_path, monkeypatch):
 def test_sensor_model_statistics():
     rng = np.random.default_rng(1)
     flat = np.full((400, 400), 0.5, dtype=np.float32)
-    s = SensorConfig(full_well_e=10000, read_noise_e=20)
+    s = SensorConfig(full_well_e=10000, read_noise_e=20, bits=None)
     out = R.apply_sensor(flat, s, rng)
     expected_var = (0.5 * 10000 + 20**2) / 10000**2  # Poisson + Gaussian, in radiance units
     assert out.mean() == pytest.approx(0.5, abs=3 * np.sqrt(expected_var / out.size))
     assert out.var() == pytest.approx(expected_var, rel=0.02)  # 160k samples: var's rel. SE ~0.35 %
-    q = R.apply_sensor(np.linspace(0, 1, 1000, dtype=np.float32)[None], SensorConfig(bits=3), rng)
+    only_bits = SensorConfig(full_well_e=None, read_noise_e=0, bits=3)
+    q = R.apply_sensor(np.linspace(0, 1, 1000, dtype=np.float32)[None], only_bits, rng)
     assert set(np.round(q.ravel() * 7, 6)) <= set(float(k) for k in range(8))
     spot = np.zeros((41, 41), dtype=np.float32)
     spot[20, 20] = 1.0
-    blurred = R.apply_sensor(spot, SensorConfig(blur_sigma_px=2.0), rng)
+    blurred = R.apply_sensor(spot, SensorConfig(blur_sigma_px=2.0, full_well_e=None, read_noise_e=0, bits=None), rng)
     assert blurred.sum() == pytest.approx(1.0, rel=1e-5)
     vv, uu = np.mgrid[0:41, 0:41]
     assert (blurred * (uu - 20) ** 2).sum() == pytest.approx(4.0, rel=1e-3)
-    assert np.array_equal(R.apply_sensor(flat, SensorConfig(), rng), flat)
+    ideal = SensorConfig(full_well_e=None, read_noise_e=0, bits=None)
+    assert ideal.is_identity and not SensorConfig().is_identity
+    assert np.array_equal(R.apply_sensor(flat, ideal, rng), flat)
 
 
 def test_config_errors_say_what_and_how_to_fix():
     with pytest.raises(ConfigError, match="power of two"):
         tiny_config(spp=6)
     with pytest.raises(ConfigError, match="needs full_well_e"):
-        tiny_config(render={"sensor": {"read_noise_e": 3}})
+        tiny_config(render={"sensor": {"full_well_e": None, "read_noise_e": 3}})
     cfg_data = yaml.safe_load((REPO / "configs" / "paper_table1.yaml").read_text())
     cfg_data["cameras"] = {"P-31": {"preset": "P-31", "distortion": {"k1": 1e-5}}}
     cfg = parse_config(cfg_data)

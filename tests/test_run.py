@@ -98,6 +98,18 @@ def test_quick_run_end_to_end(quick_run):
             assert float(r[f"comparator_ratio_simulation_{a}"]) == pytest.approx(1.0, abs=0.1)
             assert np.isfinite(float(r[f"measured_{a}_mm"]))
         assert int(r["comparator_repetitions"]) == 10
+        # image mode: the config's two sensor-noise realisations, their shared share estimated and in [0, 1]
+        assert int(r["repetitions"]) == 2 and 0.0 <= float(r["repetition_correlation"]) <= 1.0
+        for a in "XYZ":
+            assert 0.0 <= float(r[f"p_{a}"]) <= 1.0 and 0.0 <= float(r[f"comparator_p_{a}"]) <= 1.0
+    # the detector's precision per exposure, from the run's own detections (no second detection)
+    summary = _rows(out / "detect_summary.csv")
+    assert len(summary) == 4 and all(s["error"] == "" for s in summary)
+    for s in summary:
+        assert s["n_found"] == s["n_visible"] and s["n_misidentified"] == "0" and s["n_false"] == "0"
+        # the default sensor's photon noise bounds the centres; the detector is within 1.5x of the bound
+        assert 0 < float(s["crlb_px"]) and float(s["rms_over_crlb"]) <= 1.5
+    assert "RMS / CRLB" in (out / "detect_report.md").read_text()
     points = _rows(out / "cases" / "7" / "points.csv")
     assert len(points) == int(rows["7"]["n_measured"]) and {"error_X_mm", "plane"} <= set(points[0])
     md = (out / "report.md").read_text()

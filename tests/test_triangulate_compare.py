@@ -71,6 +71,27 @@ def test_ratio_interval_covers_95_percent_with_unequal_variances():
     np.testing.assert_allclose(coverage, 0.95, atol=0.01)
 
 
+def test_p_values_are_uniform_under_the_prediction_and_match_the_interval():
+    """The two-sided p-value is 0.05 on the interval's bounds, and across seeded draws of the statistic (known
+    and estimated sigma) uniform: 5 % below 0.05, Kolmogorov-Smirnov not rejecting."""
+    nu = np.array([40.0, 200.0, 1000.0])
+    lo, hi = compare.ratio_interval(nu)
+    np.testing.assert_allclose(compare.ratio_p_value(lo, nu), 0.05, rtol=1e-6)
+    np.testing.assert_allclose(compare.ratio_p_value(hi, nu), 0.05, rtol=1e-6)
+    lo_f, hi_f = compare.ratio_interval(nu, nu_sigma=150)
+    np.testing.assert_allclose(compare.ratio_p_value(hi_f, nu, 150), 0.05, rtol=1e-6)
+    rng = np.random.default_rng(11)
+    trials = 4000
+    ratio = np.sqrt(rng.chisquare(nu, (trials, 3)) / nu)
+    p = compare.ratio_p_value(ratio, nu)
+    assert np.abs((p < 0.05).mean(axis=0) - 0.05).max() <= 0.012  # 3.5 binomial SE of 4000 draws
+    cal = compare.calibration(p)
+    assert cal["cases"] == trials and np.all(cal["p_uniform"] > 0.001)
+    # a prediction 10 % too small shows up as a whole, even where few single cases fall outside
+    biased = compare.calibration(compare.ratio_p_value(ratio[:20] * 1.1, nu))
+    assert biased["p_uniform"][2] < 0.001 and biased["outside"][2] >= 15
+
+
 def test_verdict_words():
     v = compare.judge(np.array([1.0, 2.0, 0.5]), np.ones(3), np.array([100.0, 100.0, 100.0]))
     assert v.inside.tolist() == [True, False, False]
@@ -97,6 +118,7 @@ def test_evaluate_on_synthetic_detections(paper_config):
     assert sigma == pytest.approx(0.0002, rel=0.065)
     img = compare.evaluate(paper_config, i, obj, obs, "image", None)
     assert img.sigma_image_um == pytest.approx(sigma * 1e3, rel=1e-12)  # the same estimate, without truth
+    assert img.repetition_correlation < 0.05  # independent realisations (SE of the estimate ~0.02)
     assert img.verdict.words == "consistent"
     assert img.sigma_image_truth_um == pytest.approx(0.2, rel=0.03)
     np.testing.assert_allclose(img.measured_mm, img.measured_eq456_mm, rtol=1e-3)  # normal case: same estimator
@@ -104,6 +126,30 @@ def test_evaluate_on_synthetic_detections(paper_config):
     res = compare.evaluate(paper_config, i, obj, comp, "comparator", float(np.hypot(0.005, sigma)))
     assert res.verdict.words == "consistent"
     np.testing.assert_allclose(res.measured_mm, res.predicted_mm["simulation"], rtol=0.05)
+
+
+def test_repetitions_sharing_part_of_their_noise_count_for_less(paper_config):
+    """Four realisations that share half of their error variance (as sensor realisations of one render share
+    its residue): the shared fraction is recovered without truth from the residuals, and the degrees of
+    freedom shrink to K / (1 + (K - 1) rho) = 1.6 repetitions' worth."""
+    from pipeline.geometry import build_test_object, case_exposures, stereo_view
+
+    obj = build_test_object(paper_config.test_object)
+    i = 11
+    view = stereo_view(obj, *case_exposures(paper_config, paper_config.cases[i]))
+    ids = np.flatnonzero(view.visible)
+    film = np.stack([view.film1_mm[ids], view.film2_mm[ids]], axis=1)
+    rng = np.random.default_rng(4)
+    shared = 0.0002 * rng.standard_normal(film.shape)
+    obs = [(ids, film + shared + 0.0002 * rng.standard_normal(film.shape)) for _ in range(4)]
+    img = compare.evaluate(paper_config, i, obj, obs, "image", None)
+    # 478 points: the one-way ANOVA estimate has a standard error of ~0.03 here
+    assert img.repetition_correlation == pytest.approx(0.5, abs=0.1)
+    alone = compare.evaluate(paper_config, i, obj, obs[:1], "image", None)
+    lo4, lo1 = img.verdict.lo, alone.verdict.lo
+    k_eff = 4 / (1 + 3 * img.repetition_correlation)
+    # the interval's width follows the effective count: ~1 / sqrt(nu), nu = k_eff x one repetition's
+    np.testing.assert_allclose((1 - lo4) / (1 - lo1), 1 / np.sqrt(k_eff), rtol=0.1)
 
 
 def test_markdown_to_html_is_self_contained():
