@@ -71,6 +71,7 @@ def main() -> None:
         help="with --run: also detect each exposure's noise-free linear.exr (in memory; the run folder is not "
         "touched) and print the noise-free figures",
     )
+    ap.add_argument("--jobs", type=int, default=2, help="processes for --noise-free")
     args = ap.parse_args()
 
     config = load_config(args.config)
@@ -122,38 +123,54 @@ def image_scale_error(res, truth, film) -> tuple[float, float]:
     return out[0], out[1]
 
 
-def noise_free_figures(args, config, layout) -> None:
-    """The detector on the noise-free linear.exr of every exposure of a run (rendered with a sensor model),
-    against truth: the bias and RMS of the detector plus what is left of the render's sampling noise."""
+def _noise_free_one(config_path: str, case_name: str, folder: str) -> dict:
+    """detect_image on one exposure's linear.exr against its truth (a separate process per exposure)."""
     from pipeline.geometry import build_test_object
     from pipeline.render import film_geometry, read_exr
 
-    run = Path(args.run)
+    config = load_config(config_path)
+    case = next(c for c in config.cases if c.name == case_name)
+    layout = plate_layout(config.test_object)
+    camera = config.camera(case.camera)
+    film = film_geometry(camera, case.coverage_mm)
     n_targets = len(build_test_object(config.test_object).target_id)
-    print(f"\n# Noise-free renders (linear.exr) of {run}")
+    folder = Path(folder)
+    res = detect.detect_image(read_exr(folder / "linear.exr"), layout, n_targets,
+                              intrinsics=detect.Intrinsics.of(camera, film))  # fmt: skip
+    truth = detect.read_truth(folder / "truth.csv")
+    e = detect.evaluate(res, truth, film.pitch_mm * 1e3)
+    e["scale"] = image_scale_error(res, truth, film)
+    e["name"] = f"{case_name}/{folder.name[-1]}"
+    return e
+
+
+def noise_free_figures(args, config, layout) -> None:
+    """The detector on the noise-free linear.exr of every exposure of a run (rendered with a sensor model),
+    against truth: the bias and RMS of the detector plus what is left of the render's sampling noise."""
+    from concurrent.futures import ProcessPoolExecutor
+
+    run = Path(args.run)
+    todo = [
+        (args.config, case.name, str(folder))
+        for case in config.cases
+        for folder in sorted((run / "cases" / case.name).glob("station*"))
+        if (folder / "linear.exr").is_file()
+    ]
+    print(f"\n# Noise-free renders (linear.exr) of {run}, {len(todo)} exposures, {args.jobs} processes")
     print("| case/station | found / visible | misid. | false | mean u, v px | RMS u, v px | scale u, v (1e-8) |")
     print("|---|---|---|---|---|---|---|")
     worst_mean = worst_rms = 0.0
     vis_total = found_total = bad_total = 0
-    for case in config.cases:
-        for folder in sorted((run / "cases" / case.name).glob("station*")):
-            if not (folder / "linear.exr").is_file():
-                continue
-            camera = config.camera(case.camera)
-            film = film_geometry(camera, case.coverage_mm)
-            res = detect.detect_image(read_exr(folder / "linear.exr"), layout, n_targets,
-                                      intrinsics=detect.Intrinsics.of(camera, film))  # fmt: skip
-            truth = detect.read_truth(folder / "truth.csv")
-            e = detect.evaluate(res, truth, film.pitch_mm * 1e3)
-            scale = image_scale_error(res, truth, film)
+    with ProcessPoolExecutor(args.jobs) as pool:
+        for e in pool.map(_noise_free_one, *zip(*todo)):
             worst_mean = max(worst_mean, abs(e["mean_u_px"]), abs(e["mean_v_px"]))
             worst_rms = max(worst_rms, e["rms_u_px"], e["rms_v_px"])
             vis_total, found_total = vis_total + e["n_visible"], found_total + e["n_found"]
             bad_total += e["n_misidentified"] + e["n_false"]
             print(
-                f"| {case.name}/{folder.name[-1]} | {e['n_found']}/{e['n_visible']} | {e['n_misidentified']} | "
+                f"| {e['name']} | {e['n_found']}/{e['n_visible']} | {e['n_misidentified']} | "
                 f"{e['n_false']} | {e['mean_u_px']:+.4f}, {e['mean_v_px']:+.4f} | "
-                f"{e['rms_u_px']:.4f}, {e['rms_v_px']:.4f} | {scale[0] * 1e8:+.1f}, {scale[1] * 1e8:+.1f} |",
+                f"{e['rms_u_px']:.4f}, {e['rms_v_px']:.4f} | {e['scale'][0] * 1e8:+.1f}, {e['scale'][1] * 1e8:+.1f} |",
                 flush=True,
             )
     if vis_total:

@@ -3,6 +3,7 @@ the Dask path, and the HTML report in a real browser."""
 
 import csv
 import json
+import math
 import os
 import shutil
 import signal
@@ -105,10 +106,16 @@ def test_quick_run_end_to_end(quick_run):
     # the detector's precision per exposure, from the run's own detections (no second detection)
     summary = _rows(out / "detect_summary.csv")
     assert len(summary) == 4 and all(s["error"] == "" for s in summary)
+    num = den = 0.0
     for s in summary:
         assert s["n_found"] == s["n_visible"] and s["n_misidentified"] == "0" and s["n_false"] == "0"
-        # the default sensor's photon noise bounds the centres; the detector is within 1.5x of the bound
-        assert 0 < float(s["crlb_px"]) and float(s["rms_over_crlb"]) <= 1.5
+        n, ratio, crlb = int(s["n_found"]), float(s["rms_over_crlb"]), float(s["crlb_px"])
+        # one image's RMS over 2n coordinates has a relative standard error of 1 / sqrt(4n) (7 % for the
+        # 53 targets of case 17 station 2): each image within 3 of them of the 1.5 done-when line ...
+        assert 0 < crlb and ratio <= 1.5 * (1 + 3 / math.sqrt(4 * n))
+        num, den = num + n * (ratio * crlb) ** 2, den + n * crlb**2
+    # ... and all 535 targets together (SE 2 %) within 1.5 x the bound (measured 1.37)
+    assert math.sqrt(num / den) <= 1.5
     assert "RMS / CRLB" in (out / "detect_report.md").read_text()
     points = _rows(out / "cases" / "7" / "points.csv")
     assert len(points) == int(rows["7"]["n_measured"]) and {"error_X_mm", "plane"} <= set(points[0])
