@@ -365,7 +365,9 @@ def sensor_realisation(folder: Path, config: Config, case_index: int, exposure_i
         with open(roi_csv, newline="", encoding="utf-8") as fh:
             cols = ("x0_px", "y0_px", "width_px", "height_px", "target_id")
             windows = [tuple(int(r[c]) for c in cols) for r in csv.DictReader(fh)]
-    seed = np.random.SeedSequence(config.render.seed, spawn_key=(case_index, exposure_index, k))
+    # not (case, exposure, k): that is the key of the rendered image's own noise (the second child of
+    # exposure_seed), which made realisation 1 a copy of realisation 0
+    seed = np.random.SeedSequence(config.render.seed, spawn_key=(case_index, exposure_index, 1, k))
     return sensor_image(read_exr(folder / "linear.exr"), config.render.sensor, np.random.default_rng(seed), windows)
 
 

@@ -100,9 +100,13 @@ def test_quick_run_end_to_end(quick_run):
             assert np.isfinite(float(r[f"measured_{a}_mm"]))
         assert int(r["comparator_repetitions"]) == 10
         # image mode: the config's two sensor-noise realisations, their shared share estimated and in [0, 1]
-        assert int(r["repetitions"]) == 2 and 0.0 <= float(r["repetition_correlation"]) <= 1.0
+        # (realisation 1 was once a copy of realisation 0: same seed key; they share only the render's and the
+        # detector's residue, ~0.0002 of ~0.0007 px, so rho ~0.1 with a standard error ~0.1)
+        assert int(r["repetitions"]) == 2 and 0.0 <= float(r["repetition_correlation"]) <= 0.6
         for a in "XYZ":
             assert 0.0 <= float(r[f"p_{a}"]) <= 1.0 and 0.0 <= float(r[f"comparator_p_{a}"]) <= 1.0
+    rep0 = (out / "cases" / "7" / "station1" / "detections.csv").read_text()
+    assert rep0 != (out / "cases" / "7" / "station1" / "detections_rep1.csv").read_text()
     # the detector's precision per exposure, from the run's own detections (no second detection)
     summary = _rows(out / "detect_summary.csv")
     assert len(summary) == 4 and all(s["error"] == "" for s in summary)
