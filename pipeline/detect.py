@@ -1027,8 +1027,8 @@ def main(
                 intrinsics = Intrinsics.of(camera, film)
                 result = detect_image(image, layout, n_targets, settings, intrinsics)
                 seconds = time.perf_counter() - t0
-                _write_table(folder / "detections.csv", detection_rows(result, film), DETECTION_COLUMNS)
-                _write_table(folder / "rejections.csv", rejection_rows(result), REJECTION_COLUMNS)
+                write_table(folder / "detections.csv", detection_rows(result, film), DETECTION_COLUMNS)
+                write_table(folder / "rejections.csv", rejection_rows(result), REJECTION_COLUMNS)
                 row.update({"image": image_path.name, "seconds": round(seconds, 3),
                             "megapixels_per_s": image.size / 1e6 / seconds})  # fmt: skip
                 truth = read_truth(folder / "truth.csv")
@@ -1049,7 +1049,7 @@ def main(
     return run_dir
 
 
-def _write_table(path: Path, rows: list[dict[str, object]], columns: tuple[str, ...]) -> None:
+def write_table(path: Path, rows: list[dict[str, object]], columns: tuple[str, ...]) -> None:
     """write_csv, but an image with no rows still gets the header (a reader can tell 'none' from 'missing')."""
     from . import runfolder
 

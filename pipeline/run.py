@@ -199,7 +199,7 @@ def _stage_detect(config: Config, ci: int, folder: Path) -> list:
         if rep == 0:
             # the detect stage's precision against truth (as `pipeline detect` reports it), kept per exposure
             # so that the run's detect_summary.csv needs no second detection
-            runfolder.write_csv(exp / "rejections.csv", detect.rejection_rows(result)) if result.rejections else None
+            detect.write_table(exp / "rejections.csv", detect.rejection_rows(result), detect.REJECTION_COLUMNS)
             truth = detect.read_truth(exp / "truth.csv")
             precision = {"case": config.cases[ci].name, "exposure": name, "image": "image.exr",
                          "seconds": round(seconds, 3), "megapixels_per_s": image.size / 1e6 / seconds}  # fmt: skip
