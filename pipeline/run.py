@@ -195,7 +195,7 @@ def _stage_detect(config: Config, ci: int, folder: Path) -> list:
         else:
             image = render.sensor_realisation(exp, config, ci, names.index(name), rep)
         result, rows, seconds = detector.detect(image)
-        runfolder.write_csv(path, rows) if rows else runfolder.write_text(path, "target_id,x_mm,z_mm\n")
+        detect.write_table(path, rows, detect.DETECTION_COLUMNS)
         if rep == 0:
             # the detect stage's precision against truth (as `pipeline detect` reports it), kept per exposure
             # so that the run's detect_summary.csv needs no second detection
