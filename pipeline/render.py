@@ -7,7 +7,9 @@ render.json} and skips exposures whose content hash is already on disk.
 Frames, once (tested in tests/test_render_geometry.py):
 - Object frame (paper): X along the base, Y depth towards the stations, Z up. With film x "right" this frame is
   left-handed, so the Mitsuba world is `WORLD_FROM_OBJECT = diag(1, -1, 1)` (right-handed: x right, y away
-  from the stations, z up). A target with larger X appears further right, larger Z further up.
+  from the stations, z up). A target with larger X appears further right, larger Z further up. The world is
+  in millimetres (`WORLD_MM_PER_M`): the paper's coordinates are whole millimetres, exact in float32, where
+  in metres a station at X = 11.4 m sat 0.38 um off and shifted its image by up to 0.0012 px.
 - Camera (geometry.py): x_c along film x, y_c back towards the camera, z_c up; x = -c x_c / y_c, z = -c z_c / y_c.
   Mitsuba's camera looks along local +z with local +x to the image *left* and +y up, so
   mitsuba_to_world = WORLD_FROM_OBJECT @ [-r_x, r_z, -r_y] (columns), r_* the rows of cam_from_object.
@@ -34,13 +36,14 @@ from .geometry import Exposure, TestObject, build_test_object, case_exposures, i
 from .targets import SCENE_FILE, PlateLayout, marker_atlas, occlusion, plate_layout, scene_description
 
 WORLD_FROM_OBJECT = np.diag([1.0, -1.0, 1.0])
+WORLD_MM_PER_M = 1000.0  # Mitsuba world units per object metre
 MITSUBA_TO_OPENCV_PX = -0.5  # add to a Mitsuba continuous pixel coordinate to get the OpenCV one
 TRUTH_COLUMNS = (
     "target_id", "plane", "X_m", "Y_m", "Z_m", "u_px", "v_px", "visible",
     "in_format", "in_image", "disc_occluded", "marker_occluded", "depth_m",
 )  # fmt: skip
-# Far enough for any sweep in metres; Mitsuba's default 1e4 is fine too, but say it (a mm scene would clip).
-NEAR_CLIP_M, FAR_CLIP_M = 0.01, 1.0e4
+# Clip planes in world units (mm): 1 cm to 10 km, far enough for any sweep (Mitsuba's default 1e4 would clip).
+NEAR_CLIP_MM, FAR_CLIP_MM = 10.0, 1.0e7
 
 
 # Samples traced per JIT kernel launch: bounds memory (~40 B per sample) and paces the progress bar.
@@ -132,6 +135,11 @@ def mitsuba_to_world(cam_from_object: np.ndarray) -> np.ndarray:
     return m
 
 
+def world_mm_from_object_m(points_m: np.ndarray) -> np.ndarray:
+    """Mitsuba world points (..., 3) in mm from object points (..., 3) in metres."""
+    return (np.asarray(points_m, dtype=float) @ WORLD_FROM_OBJECT.T) * WORLD_MM_PER_M
+
+
 def sensor_fields(camera: CameraConfig, film: FilmGeometry) -> dict:
     """Mitsuba perspective-sensor fields for the pinhole camera (fov along x from the *sampled* width)."""
     w_mm, h_mm = film.width_px * film.pitch_mm, film.height_px * film.pitch_mm
@@ -144,8 +152,8 @@ def sensor_fields(camera: CameraConfig, film: FilmGeometry) -> dict:
         "fov_axis": "x",
         "principal_point_offset_x": -ppx_mm / w_mm,
         "principal_point_offset_y": ppz_mm / h_mm,
-        "near_clip": NEAR_CLIP_M,
-        "far_clip": FAR_CLIP_M,
+        "near_clip": NEAR_CLIP_MM,
+        "far_clip": FAR_CLIP_MM,
     }
 
 
@@ -413,9 +421,9 @@ class Renderer:
         return self.choice.variant
 
     # -- scene content, shared by every exposure
-    def _mesh(self, name: str, vertices_m: np.ndarray, faces: np.ndarray, uv: np.ndarray | None, props):
+    def _mesh(self, name: str, vertices_mm: np.ndarray, faces: np.ndarray, uv: np.ndarray | None, props):
         mi = self.mi
-        mesh = mi.Mesh(name, len(vertices_m), len(faces), props=props, has_vertex_normals=False,
+        mesh = mi.Mesh(name, len(vertices_mm), len(faces), props=props, has_vertex_normals=False,
                        has_vertex_texcoords=uv is not None)  # fmt: skip
         params = mi.traverse(mesh)
 
@@ -423,7 +431,7 @@ class Renderer:
         def put(key: str, values: np.ndarray, dtype) -> None:
             params[key] = type(params[key])(np.ascontiguousarray(values, dtype=dtype).ravel())
 
-        put("vertex_positions", vertices_m, np.float32)
+        put("vertex_positions", vertices_mm, np.float32)
         put("faces", faces, np.uint32)
         if uv is not None:
             put("vertex_texcoords", uv, np.float32)
@@ -437,7 +445,7 @@ class Renderer:
             [[ab_min[0], ab_min[1]], [ab_max[0], ab_min[1]], [ab_max[0], ab_max[1]], [ab_min[0], ab_max[1]]]
         )
         v_obj = _plate_points_m(p, corners, dy_m).reshape(-1, 3)
-        v_world = v_obj @ WORLD_FROM_OBJECT.T
+        v_world = world_mm_from_object_m(v_obj)
         base = 4 * np.arange(len(p))[:, None]
         # (v1 - v0) x (v2 - v0) points along -y world = +Y object: front faces (which emit) face the stations
         faces = np.concatenate([base + [0, 1, 2], base + [0, 2, 3]])
@@ -471,11 +479,13 @@ class Renderer:
         props["emitter"] = mi.load_dict({"type": "area", "radiance": texture})
         shapes["markers"] = self._mesh("markers", v, f, uv, props)
         # discs: analytic, radius exact, centred on the target point, normal towards the stations
-        disk_from_local = np.column_stack([[1.0, 0, 0], [0, 0, 1.0], [0, -1.0, 0]]) * lay.disc_radius_m
-        for k, p in enumerate(self.obj.points_m):
+        disk_from_local = np.column_stack([[1.0, 0, 0], [0, 0, 1.0], [0, -1.0, 0]]) * (
+            lay.disc_radius_m * WORLD_MM_PER_M
+        )
+        for k, p in enumerate(world_mm_from_object_m(self.obj.points_m)):
             m = np.eye(4)
             m[:3, :3] = disk_from_local
-            m[:3, 3] = WORLD_FROM_OBJECT @ p
+            m[:3, 3] = p
             shapes[f"disc{k:04d}"] = {
                 "type": "disk", "to_world": mi.ScalarTransform4f(m.tolist()), "bsdf": black,
                 "emitter": {"type": "area", "radiance": {"type": "rgb", "value": white}},
@@ -509,11 +519,11 @@ class Renderer:
         scene, params = self.scene(exposure.camera, film)
         self._camera = exposure.camera
         # the ray frame of trace_pixels: world direction = world_from_cam @ (x_px, -c_px, z_px)
-        self._origin_world = WORLD_FROM_OBJECT @ exposure.position_m
+        self._origin_world = world_mm_from_object_m(exposure.position_m)
         self._world_from_cam = WORLD_FROM_OBJECT @ np.asarray(exposure.cam_from_object, dtype=float).T
         m = np.eye(4)
         m[:3, :3] = mitsuba_to_world(exposure.cam_from_object)
-        m[:3, 3] = WORLD_FROM_OBJECT @ exposure.position_m
+        m[:3, 3] = self._origin_world
         params["sensor.to_world"] = self.mi.ScalarTransform4f(m.tolist())
         params.update()
         return scene, params
