@@ -5,9 +5,9 @@
 Part 1 (always, analytic images from pipeline/synthetic.py, known centres): for target radii spanning the
 paper config (22 px at 45 m with the P-31 to ~100 px), noise-free |mean| and RMS error per axis (done-when:
 <= 0.01 and <= 0.02 px), and with sensor noise the RMS error over the Cramér–Rao bound (done-when: <= 1.5).
-The noise is the config's render.sensor when it has noise, else a stand-in sensor (20,000 e- full well,
-10 e- read noise, 12 bits, blur 0.7 px) stated in the output. A tilted-plate line shows the eccentricity before
-and after correction.
+The noise is the config's render.sensor when it has noise, else a stand-in sensor (20,000 e- for white of a
+30,000 e- well, 10 e- read noise, 12 bits, blur 0.7 px) stated in the output. A tilted-plate line shows the
+eccentricity before and after correction.
 Part 2 (--paper, default "1:1,12:2,16:1" = case:station, or "all" for the 40 exposures, ~35 s each): full
 frames of configs/paper_table1.yaml drawn analytically through each station's exact pinhole homographies
 (farthest plates first, so nearer plates occlude), truth from the render stage's `truth_table`; noise-free
@@ -35,11 +35,12 @@ REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 
 from pipeline import detect, synthetic  # noqa: E402
-from pipeline.config import TestObjectConfig, load_config  # noqa: E402
+from pipeline.config import SensorConfig, TestObjectConfig, load_config  # noqa: E402
+from pipeline.sensor import apply_sensor, noise_model  # noqa: E402
 from pipeline.targets import plate_layout  # noqa: E402
 
 C_PX = 10_000.0
-STAND_IN = {"blur_sigma_px": 0.7, "full_well_e": 20_000.0, "read_noise_e": 10.0, "bits": 12}
+STAND_IN = {"blur_sigma_px": 0.7, "white_e": 20_000.0, "full_well_e": 30_000.0, "read_noise_e": 10.0, "bits": 12}
 
 
 def grid(layout, radius_px, seed, blur, noise_fn, n=16):
@@ -76,27 +77,19 @@ def main() -> None:
 
     config = load_config(args.config)
     layout = plate_layout(config.test_object if config else TestObjectConfig())
-    blur, variance = detect.sensor_of(config)
-    sensor = getattr(getattr(config, "render", None), "sensor", None)
+    sensor_cfg = getattr(getattr(config, "render", None), "sensor", None)
+    blur, variance = detect.noise_model(config)
     if variance is None:
-        s = STAND_IN
-        blur = s["blur_sigma_px"]
-        variance = lambda mu: detect.sensor_variance(mu, s["full_well_e"], s["read_noise_e"], s["bits"])  # noqa: E731
-        source = f"stand-in sensor {s} (the config has no sensor noise)"
-        fw, rn, bits = s["full_well_e"], s["read_noise_e"], s["bits"]
+        sensor_cfg = SensorConfig(**STAND_IN)
+        blur, variance = noise_model(sensor_cfg)
+        source = f"stand-in sensor {STAND_IN} (the config has no sensor noise)"
     else:
-        source = f"config sensor {sensor}"
-        fw, rn, bits = sensor.full_well_e, sensor.read_noise_e, sensor.bits
+        source = f"config sensor {sensor_cfg}"
+    electronics = sensor_cfg.model_copy(update={"blur_sigma_px": 0.0})  # synthetic_image applies the blur
 
     def noise_fn(image, rng):
-        # the render stage's sensor model after blur: Poisson shot, Gaussian read noise, quantisation
-        out = image
-        if fw is not None:
-            out = (rng.poisson(np.clip(out, 0, None) * fw) + rng.normal(0.0, rn, size=out.shape)) / fw
-        if bits is not None:
-            levels = 2.0**bits - 1
-            out = np.round(np.clip(out, 0, 1) * levels) / levels
-        return out
+        # the render stage's sensor model after blur: shot and read noise, saturation, quantisation
+        return apply_sensor(image, electronics, rng)
 
     if not args.skip_analytic:
         analytic(layout, args, blur, variance, noise_fn, source)

@@ -183,6 +183,7 @@ def pitch_table() -> None:
     from pipeline import render as R
     from pipeline.config import SensorConfig
     from pipeline.geometry import case_exposures
+    from pipeline.sensor import apply_sensor
     from tests.render_helpers import tiny_config
 
     dictionary = cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_5X5_1000)
@@ -202,9 +203,9 @@ def pitch_table() -> None:
         _c, ids, _r = detector.detectMarkers(R.display_png(res.image))
         found = [] if ids is None else [int(i) for i in ids.ravel()]
         expected = set(int(i) for i in res.truth["target_id"][res.truth["visible"]])
-        # a plausible sensor: 0.7 px blur, 10k e- full well, 10 e- read noise, 12 bits
-        noisy_sensor = SensorConfig(blur_sigma_px=0.7, full_well_e=10000, read_noise_e=10, bits=12)
-        noisy = R.apply_sensor(res.image, noisy_sensor, np.random.default_rng(0))
+        # a plausible sensor: 0.7 px blur, 10k e- for white of a 15k e- well, 10 e- read noise, 12 bits
+        noisy_sensor = SensorConfig(blur_sigma_px=0.7, white_e=10000, full_well_e=15000, read_noise_e=10, bits=12)
+        noisy = apply_sensor(res.image, noisy_sensor, np.random.default_rng(0))
         _c, nids, _r = detector.detectMarkers(R.display_png(noisy))
         nfound = set() if nids is None else set(int(i) for i in nids.ravel())
         scale = 45.0 / 100.0 * pitch  # mm on the object per pixel

@@ -105,33 +105,48 @@ class TestObjectConfig(_Model):
 
 class SensorConfig(_Model):
     """Sensor model applied to the linear rendered image (radiance 1.0 = white target), in this order:
-    Gaussian blur, photon shot noise, read noise, quantisation.
+    Gaussian blur, photon shot noise, read noise, saturation, quantisation (pipeline/sensor.py).
 
-    The default is a plain digital sensor at a normal exposure: the white target collects 20,000 electrons
-    (about two thirds of a 10 µm pixel's well), 10 e- read noise, 12-bit output, no blur beyond the pixel's own
-    area (a lens at f/8 blurs by sigma ~0.2 px at 10 µm, under the pixel box's 0.29 px). Its photon noise is
-    what the detector's precision is judged against (the Cramér–Rao bound, docs/detect.md). A noise-free
-    image: `full_well_e: null, read_noise_e: 0, bits: null`."""
+    The default is a plain digital sensor at a normal exposure: the white target collects 20,000 electrons, two
+    thirds of a 10 µm pixel's 30,000 e- well (so nothing saturates), 10 e- read noise, 12-bit output over the
+    well, no blur beyond the pixel's own area (a lens at f/8 blurs by sigma ~0.2 px at 10 µm, under the pixel
+    box's 0.29 px). Its photon noise is what the detector's precision is judged against (the Cramér–Rao bound,
+    docs/detect.md). A noise-free image: `white_e: null, read_noise_e: 0, bits: null`."""
 
     blur_sigma_px: float = Field(default=0.0, ge=0, description="optical blur, Gaussian sigma in pixels")
+    white_e: float | None = Field(
+        default=20000.0, gt=0, description="electrons collected for radiance 1.0 (white); enables shot noise"
+    )
     full_well_e: float | None = Field(
-        default=20000.0, gt=0, description="electrons collected for radiance 1.0; enables Poisson shot noise"
+        default=30000.0, gt=0, description="saturation and the ADC's full scale, electrons; null: no clipping"
     )
     read_noise_e: float = Field(default=10.0, ge=0, description="Gaussian read noise sigma in electrons")
-    bits: int | None = Field(default=12, ge=1, le=24, description="quantise to this many bits (DN / (2^bits - 1))")
+    bits: int | None = Field(default=12, ge=1, le=24, description="quantise the full scale to 2^bits - 1 steps")
+
+    @model_validator(mode="before")
+    @classmethod
+    def _full_well_is_saturation(cls, data):
+        # full_well_e once meant the electrons for white; a config from then would silently clip at white
+        if isinstance(data, dict) and "full_well_e" in data and "white_e" not in data:
+            raise ValueError(
+                f"full_well_e ({data['full_well_e']}) is the saturation level and needs white_e, the electrons "
+                "collected for radiance 1.0 (white); fix: set both, e.g. white_e: 20000, full_well_e: 30000 "
+                "(white_e: null for a noise-free sensor)"
+            )
+        return data
 
     @model_validator(mode="after")
     def _read_noise_needs_gain(self) -> SensorConfig:
-        if self.read_noise_e > 0 and self.full_well_e is None:
+        if self.read_noise_e > 0 and self.white_e is None:
             raise ValueError(
-                "read_noise_e is in electrons and needs full_well_e (electrons per unit radiance); "
-                "fix: set render.sensor.full_well_e, e.g. 20000"
+                "read_noise_e is in electrons and needs white_e (electrons per unit radiance); "
+                "fix: set render.sensor.white_e, e.g. 20000"
             )
         return self
 
     @property
     def is_identity(self) -> bool:
-        return self.blur_sigma_px == 0 and self.full_well_e is None and self.read_noise_e == 0 and self.bits is None
+        return self.blur_sigma_px == 0 and self.white_e is None and self.read_noise_e == 0 and self.bits is None
 
 
 class RenderConfig(_Model):

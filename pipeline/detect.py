@@ -170,6 +170,7 @@ class DetectSettings:
     max_sector_ratio: float = 3.0  # the same for the worst of 16 angular sectors (occlusion, partial disc)
     sectors: int = 16
     eccentricity_tolerance_px: float = 0.001  # a tilt whose correction would be below this is not corrected
+    weighted: bool = True  # refit with each pixel weighted by its noise variance, estimated from the residuals
 
 
 # ------------------------------------------------------------------------------------------------ geometry
@@ -353,8 +354,37 @@ def edge_distance_px(params: np.ndarray, u: np.ndarray, v: np.ndarray) -> tuple[
 
 def _g2(x: np.ndarray, sigma: float) -> np.ndarray:
     """Second antiderivative in x of Phi(-x / sigma): ((x^2 + sigma^2) Phi(-z) - sigma x phi(z)) / 2."""
+    return _g_terms(x, sigma)[0]
+
+
+def _g_terms(x: np.ndarray, sigma: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(g2, dg2/dx, dg2/dsigma) at x, sharing one Phi and one phi: dg2/dx = x Phi(-z) - sigma phi(z) (the first
+    antiderivative) and dg2/dsigma = sigma Phi(-z), z = x / sigma."""
     z = x / sigma
-    return 0.5 * ((x * x + sigma * sigma) * ndtr(-z) - sigma * x * np.exp(-0.5 * z * z) / math.sqrt(2 * math.pi))
+    cdf = ndtr(-z)
+    sphi = sigma * np.exp(-0.5 * z * z) / math.sqrt(2 * math.pi)
+    return 0.5 * ((x * x + sigma * sigma) * cdf - x * sphi), x * cdf - sphi, sigma * cdf
+
+
+def _profile_terms(d: np.ndarray, nx: np.ndarray, ny: np.ndarray, sigma: float, derivatives: bool):
+    """pixel_edge_profile P (N,) and, with `derivatives`, (dP/dd, dP/dnx, dP/dny, dP/dsigma), each (N,)."""
+    a = np.maximum(nx, 1e-4)
+    b = np.maximum(ny, 1e-4)
+    ha, hb = 0.5 * a, 0.5 * b
+    # the four corners of the divided difference in one (4, N) pass: at a few hundred pixels per disc, numpy's
+    # per-call overhead and not the arithmetic is the cost
+    x = d + np.stack([ha + hb, ha - hb, hb - ha, -ha - hb])
+    g, dg, sg = _g_terms(x, sigma)
+    ab = a * b
+    prof = (g[0] - g[1] - g[2] + g[3]) / ab
+    if not derivatives:
+        return prof, None
+    p_d = (dg[0] - dg[1] - dg[2] + dg[3]) / ab
+    # the clamp at 1e-4 (an edge along a pixel axis) makes P flat in that component there
+    p_a = np.where(nx > 1e-4, 0.5 * (dg[0] - dg[1] + dg[2] - dg[3]) / ab - prof / a, 0.0)
+    p_b = np.where(ny > 1e-4, 0.5 * (dg[0] + dg[1] - dg[2] - dg[3]) / ab - prof / b, 0.0)
+    p_s = (sg[0] - sg[1] - sg[2] + sg[3]) / ab
+    return prof, (p_d, p_a, p_b, p_s)
 
 
 def pixel_edge_profile(d: np.ndarray, nx: np.ndarray, ny: np.ndarray, sigma: float) -> np.ndarray:
@@ -363,11 +393,7 @@ def pixel_edge_profile(d: np.ndarray, nx: np.ndarray, ny: np.ndarray, sigma: flo
     blurred step. The square's projection on the normal is the sum of two uniforms of widths |nx| and |ny|,
     so the result is a second divided difference of `_g2`. Why exact and not Phi(-d / w): the Gaussian
     stand-in for box ⊗ blur depends on the edge's angle to the pixel grid and left a 0.002 px centre error."""
-    a = np.maximum(nx, 1e-4)
-    b = np.maximum(ny, 1e-4)
-    ha, hb = 0.5 * a, 0.5 * b
-    num = _g2(d + ha + hb, sigma) - _g2(d + ha - hb, sigma) - _g2(d - ha + hb, sigma) + _g2(d - ha - hb, sigma)
-    return num / (a * b)
+    return _profile_terms(d, nx, ny, sigma, derivatives=False)[0]
 
 
 def disc_model(params: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
@@ -377,6 +403,57 @@ def disc_model(params: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
     d, _, nx, ny = _edge_geometry(params, u, v)
     sigma = math.sqrt(params[7] * params[7] + 1e-6)
     return params[5] + params[6] * pixel_edge_profile(d, nx, ny, sigma)
+
+
+_UNIT_M = np.array([[[1.0, 0.0], [0.0, 0.0]], [[0.0, 1.0], [1.0, 0.0]], [[0.0, 0.0], [0.0, 1.0]]])
+
+
+def _edge_geometry_jacobian(params: np.ndarray, u: np.ndarray, v: np.ndarray):
+    """d, nx, ny (N,) of `_edge_geometry` and their derivatives (5, N) in (cu, cv, m11, m12, m22).
+
+    With N = M^-1, e = x - c, y = N e, s = |y|, q = N y: d = s (s - 1) / |q|, (nx, ny) = |q| / |q|; each
+    parameter moves y by dy = dN e + N de (de = -dc, dN = -N dM N) and q by dN y + N dy."""
+    cu, cv, m11, m12, m22 = params[:5]
+    det = m11 * m22 - m12 * m12
+    nm = np.array([[m22, -m12], [-m12, m11]]) / det
+    e1, e2 = u - cu, v - cv
+    y1, y2 = nm[0, 0] * e1 + nm[0, 1] * e2, nm[1, 0] * e1 + nm[1, 1] * e2
+    s = np.sqrt(y1 * y1 + y2 * y2) + 1e-12
+    q1, q2 = nm[0, 0] * y1 + nm[0, 1] * y2, nm[1, 0] * y1 + nm[1, 1] * y2
+    qn = np.sqrt(q1 * q1 + q2 * q2)
+    d = s * (s - 1.0) / qn
+    nx, ny = np.abs(q1) / qn, np.abs(q2) / qn
+    dn = np.zeros((5, 2, 2))
+    dn[2:] = -nm @ _UNIT_M @ nm
+    n_de = np.zeros((5, 2))
+    n_de[:2] = -nm.T  # N de for de = -(1, 0), -(0, 1)
+    c = dn[:, :, :, None]  # (5, 2, 2, 1) against (N,) pixel arrays
+    dy1 = c[:, 0, 0] * e1 + c[:, 0, 1] * e2 + n_de[:, 0, None]
+    dy2 = c[:, 1, 0] * e1 + c[:, 1, 1] * e2 + n_de[:, 1, None]
+    dq1 = c[:, 0, 0] * y1 + c[:, 0, 1] * y2 + nm[0, 0] * dy1 + nm[0, 1] * dy2
+    dq2 = c[:, 1, 0] * y1 + c[:, 1, 1] * y2 + nm[1, 0] * dy1 + nm[1, 1] * dy2
+    inv_qn = 1.0 / qn
+    dqn = (q1 * dq1 + q2 * dq2) * inv_qn
+    jd = ((2.0 * s - 1.0) / s * (y1 * dy1 + y2 * dy2) - d * dqn) * inv_qn
+    jx = (np.sign(q1) * dq1 - nx * dqn) * inv_qn
+    jy = (np.sign(q2) * dq2 - ny * dqn) * inv_qn
+    return d, nx, ny, jd, jx, jy
+
+
+def disc_model_jacobian(params: np.ndarray, u: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """disc_model (N,) and its exact Jacobian (N, 8) in params. Analytic rather than finite differences: the
+    fit's cost was 8 model evaluations per Jacobian, 90 % of the detection time."""
+    d, nx, ny, jd, jx, jy = _edge_geometry_jacobian(params, u, v)
+    w = params[7]
+    sigma = math.sqrt(w * w + 1e-6)
+    prof, (p_d, p_a, p_b, p_s) = _profile_terms(d, nx, ny, sigma, derivatives=True)
+    jac = np.empty((8, len(u)))
+    contrast = params[6]
+    jac[:5] = contrast * (p_d * jd + p_a * jx + p_b * jy)
+    jac[5] = 1.0
+    jac[6] = prof
+    jac[7] = contrast * p_s * (w / sigma)
+    return params[5] + contrast * prof, jac.T
 
 
 @dataclass(frozen=True)
@@ -416,16 +493,52 @@ def _annulus(image: np.ndarray, centre: np.ndarray, m: np.ndarray, inner_px: flo
     return u[keep], v[keep], image[v0 : v1 + 1, u0 : u1 + 1].ravel()[keep].astype(np.float64)
 
 
-def _jacobian(params: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """(N, 8) central-difference Jacobian of disc_model (steps scaled to each parameter's size)."""
-    # b and a enter linearly (any step is exact); the others are px-sized and smooth
-    steps = 1e-4 * np.maximum(1.0, np.abs(params))
-    jac = np.empty((len(u), len(params)))
-    for k in range(len(params)):
-        dp = np.zeros_like(params)
-        dp[k] = steps[k]
-        jac[:, k] = (disc_model(params + dp, u, v) - disc_model(params - dp, u, v)) / (2 * steps[k])
-    return jac
+class _CachedModel:
+    """(Weighted) residual and Jacobian of disc_model for least_squares, computed together: LM asks for the
+    Jacobian at the point whose residual it has just accepted, and most trial points are accepted."""
+
+    def __init__(self, u: np.ndarray, v: np.ndarray, val: np.ndarray, weight: np.ndarray | None = None):
+        self.u, self.v, self.val = u, v, val
+        self.weight = np.ones_like(val) if weight is None else weight
+        self._at: np.ndarray | None = None
+        self._jac: np.ndarray | None = None
+
+    def residual(self, params: np.ndarray) -> np.ndarray:
+        f, jac = disc_model_jacobian(params, self.u, self.v)
+        self._jac = jac * self.weight[:, None]
+        self._at = params.copy()
+        return (f - self.val) * self.weight
+
+    def jacobian(self, params: np.ndarray) -> np.ndarray:
+        if self._at is None or not np.array_equal(params, self._at):
+            self.residual(params)
+        return self._jac
+
+
+def _lm(model: _CachedModel, params: np.ndarray):
+    from scipy.optimize import least_squares
+
+    return least_squares(model.residual, params, jac=model.jacobian, method="lm", x_scale="jac",
+                         xtol=1e-10, ftol=1e-10)  # fmt: skip
+
+
+# Smallest variance allowed, as a fraction of the largest: photon noise on white against read noise on black
+# is a ratio of ~200 for the default sensor (the fit must follow it: RMS / CRLB 1.30 unweighted, 1.08 weighted on
+# 22-px analytic discs), and a floor keeps a poorly estimated level from handing a few pixels all the weight.
+_NOISE_FLOOR = 1e-3
+
+
+def _noise_sd(params: np.ndarray, u: np.ndarray, v: np.ndarray, resid: np.ndarray) -> np.ndarray:
+    """(N,) noise standard deviation of each pixel, from the fit's own residuals (N,): the variance as a
+    straight line in the pixel's level between background and disc, var = v0 + (v1 - v0) t (photon noise is
+    linear in the signal, read noise constant), fitted to resid^2. No sensor model is assumed, so it holds for
+    any camera."""
+    t = np.clip((disc_model(params, u, v) - params[5]) / params[6], 0.0, 1.0)
+    design = np.column_stack([1.0 - t, t])
+    (v0, v1), *_ = np.linalg.lstsq(design, resid * resid, rcond=None)
+    top = max(v0, v1, 1e-30)
+    v0, v1 = max(v0, _NOISE_FLOOR * top), max(v1, _NOISE_FLOOR * top)
+    return np.sqrt(v0 + (v1 - v0) * t)
 
 
 def fit_disc(
@@ -440,8 +553,6 @@ def fit_disc(
     """Least-squares fit of `disc_model` to the linear image around a predicted ellipse (centre0 (2,),
     m0 (2, 2)). outer_limit_px: how far outside the edge pixels may be taken before other plate features start.
     Returns None when the pixel window leaves the image."""
-    from scipy.optimize import least_squares
-
     params = np.array([centre0[0], centre0[1], m0[0, 0], m0[0, 1], m0[1, 1], background0, contrast0, 0.5])
     placed = params.copy()  # the ellipse the pixel band is placed on
     band = settings.annulus_px
@@ -454,10 +565,7 @@ def fit_disc(
         u, v, val = pix
         if len(u) < 12:
             return None
-        res = least_squares(
-            lambda p, u=u, v=v, val=val: disc_model(p, u, v) - val,
-            params, method="lm", x_scale="jac", xtol=1e-10, ftol=1e-10,
-        )  # fmt: skip
+        res = _lm(_CachedModel(u, v, val), params)
         params = res.x
         params[7] = abs(params[7])
         # a wider edge than the band assumed: widen the band to 3.5 edge widths and refit, once (a fit that
@@ -482,16 +590,27 @@ def fit_disc(
         # derivative in it vanishes and LM can stall in a shallow minimum (measured: 0.012 vs 0.007 px)
         params[7] = max(params[7], 0.5)
     resid = disc_model(params, u, v) - val
+    weight = np.ones_like(val)
+    if settings.weighted:
+        weight = 1.0 / _noise_sd(params, u, v, resid)
+        refit = _lm(_CachedModel(u, v, val, weight), params)
+        if refit.success:
+            params, res = refit.x, refit
+            params[7] = abs(params[7])
+            resid = disc_model(params, u, v) - val
     dof = max(len(u) - len(params), 1)
     sigma2 = float(resid @ resid) / dof
-    jac = _jacobian(params, u, v)
+    _, jac = disc_model_jacobian(params, u, v)
+    jac = jac * weight[:, None]
+    wresid = resid * weight
     try:
         bread = np.linalg.inv(jac.T @ jac)
         # heteroscedasticity-consistent (sandwich, HC0 with the n / (n - p) correction) rather than
         # sigma^2 (J^T J)^-1: in renders the noise sits on the edge pixels (Monte Carlo sampling of the edge,
         # shot noise), where the information is, and the pooled sigma^2 of flat and edge pixels understated the
-        # centre error by 2x on the 4-spp paper renders; for white noise the two agree
-        meat = (jac * (resid * resid)[:, None]).T @ jac
+        # centre error by 2x on the 4-spp paper renders; for white noise the two agree. Valid whether or not
+        # the weights are right: they set the efficiency, the sandwich the honesty of the covariance.
+        meat = (jac * (wresid * wresid)[:, None]).T @ jac
         cov = bread @ meat @ bread * (len(u) / dof)
     except np.linalg.LinAlgError:
         cov = np.full((8, 8), np.nan)
@@ -768,19 +887,6 @@ def rejection_rows(result: ImageDetections) -> list[dict[str, object]]:
 # ------------------------------------------------------------------------------------------------ precision
 
 
-def sensor_variance(mu: np.ndarray, full_well_e: float | None, read_noise_e: float, bits: int | None) -> np.ndarray:
-    """Pixel variance (radiance units^2) of the render stage's sensor model at mean value mu (radiance 1.0 =
-    white): Poisson shot noise on full_well_e electrons per unit radiance, Gaussian read noise, and uniform
-    quantisation to `bits`."""
-    mu = np.clip(np.asarray(mu, dtype=float), 0.0, None)
-    var = np.zeros_like(mu)
-    if full_well_e is not None:
-        var = var + mu / full_well_e + (read_noise_e / full_well_e) ** 2
-    if bits is not None:
-        var = var + (1.0 / (2**bits - 1)) ** 2 / 12.0
-    return var
-
-
 def crlb_closed_form_px(radius_px: float, contrast: float, noise_sigma: float, blur_sigma_px: float) -> float:
     """DESIGN.md's Cramér–Rao bound per axis for a disc centre under white Gaussian noise:
     sigma >= (sigma_n / dI) / sqrt(pi rho J), J = 1 / (2 sqrt(pi) sqrt(sigma_b^2 + 1/12)) (the integral of the
@@ -926,20 +1032,12 @@ def find_image(folder: Path) -> Path | None:
     return None
 
 
-def sensor_of(config):
-    """(blur_sigma_px, variance(mu)) of the config's render sensor, or (0, None) for a config without one."""
-    sensor = getattr(getattr(config, "render", None), "sensor", None)
-    if sensor is None:
-        return 0.0, None
-    blur = float(getattr(sensor, "blur_sigma_px", 0.0))
-    fw, rn, bits = (
-        getattr(sensor, "full_well_e", None),
-        getattr(sensor, "read_noise_e", 0.0),
-        getattr(sensor, "bits", None),
-    )
-    if fw is None and bits is None:
-        return blur, None
-    return blur, lambda mu: sensor_variance(mu, fw, rn, bits)
+def noise_model(config):
+    """(blur_sigma_px, variance(mu)) of the config's render sensor (sensor.noise_model); (0, None) for a
+    config without a render section."""
+    from .sensor import noise_model as of_sensor
+
+    return of_sensor(getattr(getattr(config, "render", None), "sensor", None))
 
 
 def crlb_of(config):
@@ -950,7 +1048,7 @@ def crlb_of(config):
     radiance = scene_description().get("radiance", {"white": 1.0, "black": 0.0})
     black = float(radiance["black"])
     contrast = float(radiance["white"]) - black
-    blur, variance = sensor_of(config)
+    blur, variance = noise_model(config)
     if variance is None:
         return None
     return lambda r: crlb_disc_px(r, black, contrast, blur, variance)
@@ -992,7 +1090,7 @@ def main(
             raise DetectError(f"--case: expected names from {config_path} ({', '.join(names)}), found {unknown}")
     layout = plate_layout(config.test_object)
     n_targets = len(build_test_object(config.test_object).target_id)
-    blur, variance = sensor_of(config)
+    blur, variance = noise_model(config)
 
     todo = []
     for case in config.cases:

@@ -1,6 +1,6 @@
 """Render stage: photographs of the test object from every station, with exact truth (docs/render.md).
 
-Pure core (no files): `film_geometry`, `truth_table`, `apply_sensor`, `Renderer` (a Mitsuba scene per camera,
+Pure core (no files): `film_geometry`, `truth_table`, `Renderer` (a Mitsuba scene per camera,
 re-aimed per exposure). Thin wrapper `main` writes cases/<case>/<exposure>/{image.exr, image.png, truth.csv,
 render.json} and skips exposures whose content hash is already on disk.
 
@@ -30,7 +30,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .config import CameraConfig, Config, Distortion, RenderConfig, SensorConfig
+from . import sensor
+from .config import CameraConfig, Config, Distortion, RenderConfig
 from .errors import ConfigError, PipelineError
 from .geometry import Exposure, TestObject, build_test_object, case_exposures, in_format, project_film_mm
 from .targets import SCENE_FILE, PlateLayout, marker_atlas, occlusion, plate_layout, scene_description
@@ -330,53 +331,16 @@ def disc_rim_pixels(
 # ---------------------------------------------------------------------------------------------- sensor
 
 
-def apply_sensor(image: np.ndarray, sensor: SensorConfig, rng: np.random.Generator) -> np.ndarray:
-    """The sensor model on a linear image (H, W) float32 (radiance 1.0 = white), returning a new float32 image
-    in the same units: Gaussian blur (sigma px), Poisson shot noise on full_well_e electrons per unit radiance,
-    Gaussian read noise (electrons), quantisation to `bits` (value = DN / (2^bits - 1), clipped to [0, 1])."""
-    out = np.asarray(image, dtype=np.float64)
-    if sensor.blur_sigma_px > 0:
-        from scipy.ndimage import gaussian_filter
-
-        out = gaussian_filter(out, sensor.blur_sigma_px, mode="nearest", truncate=4.0)
-    if sensor.full_well_e is not None:
-        electrons = rng.poisson(np.clip(out, 0, None) * sensor.full_well_e).astype(np.float64)
-        if sensor.read_noise_e > 0:
-            electrons += rng.normal(0.0, sensor.read_noise_e, size=out.shape)
-        out = electrons / sensor.full_well_e
-    if sensor.bits is not None:
-        levels = float(2**sensor.bits - 1)
-        out = np.round(np.clip(out, 0.0, 1.0) * levels) / levels
-    return out.astype(np.float32)
-
-
-def sensor_image(linear: np.ndarray, sensor: SensorConfig, rng: np.random.Generator, windows=None) -> np.ndarray:
-    """The sensor model on a rendered image: the whole frame, or in ROI mode each rendered window alone (only
-    rendered pixels carry signal and noise; the rest of an ROI image stays 0)."""
-    if not windows:
-        return apply_sensor(linear, sensor, rng)
-    image = linear.copy()
-    for x0, y0, w, h, _ in windows:
-        image[y0 : y0 + h, x0 : x0 + w] = apply_sensor(linear[y0 : y0 + h, x0 : x0 + w], sensor, rng)
-    return image
-
-
 def sensor_realisation(folder: Path, config: Config, case_index: int, exposure_index: int, k: int) -> np.ndarray:
     """Sensor-noise realisation k >= 1 of an exposure rendered into `folder`, from its noise-free linear.exr
     (the sensor model is post-processing, so repetitions need no new render). Seeded from render.seed, the
     exposure and k; realisation 0 is image.exr itself."""
-    windows = []
-    roi_csv = folder / "roi_windows.csv"
-    if roi_csv.is_file():
-        import csv
-
-        with open(roi_csv, newline="", encoding="utf-8") as fh:
-            cols = ("x0_px", "y0_px", "width_px", "height_px", "target_id")
-            windows = [tuple(int(r[c]) for c in cols) for r in csv.DictReader(fh)]
+    windows = read_windows(folder)
     # not (case, exposure, k): that is the key of the rendered image's own noise (the second child of
     # exposure_seed), which made realisation 1 a copy of realisation 0
     seed = np.random.SeedSequence(config.render.seed, spawn_key=(case_index, exposure_index, 1, k))
-    return sensor_image(read_exr(folder / "linear.exr"), config.render.sensor, np.random.default_rng(seed), windows)
+    linear = read_exr(folder / linear_file(folder))
+    return sensor.sensor_image(linear, config.render.sensor, np.random.default_rng(seed), windows)
 
 
 # ---------------------------------------------------------------------------------------------- renderer
@@ -500,7 +464,7 @@ class Renderer:
             rfilter = {"type": rc.rfilter}
             # scalar fallback renders through mi.render: the nearest Mitsuba sampler
             mi_sampler = {"net": "multijitter", "independent": "independent"}[rc.sampler]
-            sensor = {
+            mi_sensor = {
                 "type": "perspective",
                 **sensor_fields(camera, film),
                 "to_world": mi.ScalarTransform4f(np.eye(4).tolist()),
@@ -509,7 +473,7 @@ class Renderer:
                 "sampler": {"type": mi_sampler, "sample_count": rc.spp},
             }  # fmt: skip
             integ = dict(self.description["integrator"])
-            scene = mi.load_dict({"type": "scene", "integrator": integ, "sensor": sensor, **self._shapes})
+            scene = mi.load_dict({"type": "scene", "integrator": integ, "sensor": mi_sensor, **self._shapes})
             self._scenes[key] = (scene, mi.traverse(scene))
         return self._scenes[key]
 
@@ -688,7 +652,7 @@ class Renderer:
         linear, seconds, samples = self.render_linear(exposure, film, seed, windows, progress)
         image = linear
         if not rc.sensor.is_identity:
-            image = sensor_image(linear, rc.sensor, np.random.default_rng(noise_seed), windows)
+            image = sensor.sensor_image(linear, rc.sensor, np.random.default_rng(noise_seed), windows)
         truth = truth_table(self.obj, exposure, film, self.layout)
         extra = {"film": film, "seed": seed, "linear": linear}
         return RenderResult(image, truth, windows or [], seconds, samples, extra)
@@ -708,10 +672,10 @@ def exposure_name(exposure_index: int) -> str:
 _SOURCES = ("render.py", "targets.py", "geometry.py")
 
 
-def content_hash(config: Config, case_index: int, exposure_index: int, variant: str, roi: bool) -> str:
-    """sha256 of everything that affects this exposure's pixels and truth: test object, camera, station,
-    coverage, render settings, seed key, scene description, the code that builds the scene, variant and
-    package versions."""
+def linear_hash(config: Config, case_index: int, exposure_index: int, variant: str, roi: bool) -> str:
+    """sha256 of everything that affects this exposure's traced (noise-free) pixels and truth: test object,
+    camera, station, coverage, render settings but the sensor, seed key, scene description, the code that builds
+    the scene, variant and package versions."""
     from importlib import metadata
 
     case = config.cases[case_index]
@@ -727,12 +691,24 @@ def content_hash(config: Config, case_index: int, exposure_index: int, variant: 
         "camera": config.camera(case.camera).model_dump(mode="json"),
         "station": case.stations[exposure_index].model_dump(mode="json"),
         "coverage_mm": case.coverage_mm,
-        "render": config.render.model_dump(mode="json") | {"roi": roi},
+        "render": config.render.model_dump(mode="json", exclude={"sensor"}) | {"roi": roi},
         "seed_key": [config.render.seed, case_index, exposure_index],
         "variant": variant,
         "versions": versions,
         "scene": hashlib.sha256(SCENE_FILE.read_bytes()).hexdigest(),
         "code": {name: hashlib.sha256((here / name).read_bytes()).hexdigest() for name in _SOURCES},
+    }
+    return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()
+
+
+def content_hash(config: Config, case_index: int, exposure_index: int, variant: str, roi: bool) -> str:
+    """sha256 of everything that affects the exposure's image.exr: its linear_hash, the sensor settings and
+    the sensor model's code."""
+    here = Path(__file__).resolve().parent
+    payload = {
+        "linear": linear_hash(config, case_index, exposure_index, variant, roi),
+        "sensor": config.render.sensor.model_dump(mode="json"),
+        "code": hashlib.sha256((here / "sensor.py").read_bytes()).hexdigest(),
     }
     return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()
 
@@ -804,18 +780,23 @@ def truth_rows(truth: dict[str, np.ndarray]) -> list[dict[str, object]]:
 
 
 def render_exposure_to(folder: Path, renderer: Renderer, exposure: Exposure, seed_seq, roi: bool, digest: str,
-                       progress=None) -> dict:  # fmt: skip
-    """Render one exposure into `folder` (image.exr, image.png, truth.csv, then render.json last, so a killed
-    render leaves no stamp and is redone). Returns the render.json record."""
+                       linear_digest: str, progress=None) -> dict:  # fmt: skip
+    """Render one exposure into `folder` (image.exr, linear.exr unless the sensor is ideal, image.png,
+    truth.csv, then render.json last, so a killed render leaves no stamp and is redone). Returns the
+    render.json record."""
     from . import runfolder
 
+    (folder / "render.json").unlink(missing_ok=True)
     t0 = time.perf_counter()
     res = renderer.render(exposure, seed_seq, roi=roi, progress=progress)
     t1 = time.perf_counter()
-    write_exr(folder / "image.exr", res.image)
+    linear_name = "image.exr"
     if res.image is not res.extra["linear"]:
-        # the noise-free render, from which the run stage draws further sensor-noise realisations
+        # the noise-free render: the run stage draws further sensor-noise realisations from it, and a change
+        # of sensor settings re-applies the sensor to it without tracing again
         write_exr(folder / "linear.exr", res.extra["linear"])
+        linear_name = "linear.exr"
+    write_exr(folder / "image.exr", res.image)
     write_png(folder / "image.png", res.image)
     runfolder.write_csv(folder / "truth.csv", truth_rows(res.truth))
     if res.windows:
@@ -826,6 +807,8 @@ def render_exposure_to(folder: Path, renderer: Renderer, exposure: Exposure, see
     film: FilmGeometry = res.extra["film"]
     record = {
         "hash": digest,
+        "linear_hash": linear_digest,
+        "linear_file": linear_name,
         "variant": renderer.variant,
         "libllvm": renderer.choice.libllvm,
         "roi": roi,
@@ -845,14 +828,88 @@ def render_exposure_to(folder: Path, renderer: Renderer, exposure: Exposure, see
     return record
 
 
-def is_current(folder: Path, digest: str) -> bool:
+def resensor_exposure_to(folder: Path, config: Config, case_index: int, exposure_index: int, digest: str) -> dict:
+    """Apply the config's sensor to an exposure's kept linear render (no tracing): the image is the one a full
+    render would give, the sensor's noise seed being the same. render.json is removed first and written last."""
+    from . import runfolder
+
+    record = _record(folder)
+    linear_name = linear_file(folder)
+    linear = read_exr(folder / linear_name)
+    (folder / "render.json").unlink()
+    t0 = time.perf_counter()
+    sensor_cfg = config.render.sensor
+    image = linear
+    if not sensor_cfg.is_identity:
+        noise_seed = exposure_seed(config, case_index, exposure_index).spawn(2)[1]
+        image = sensor.sensor_image(linear, sensor_cfg, np.random.default_rng(noise_seed), read_windows(folder))
+        if linear_name == "image.exr":  # the linear image was the image itself: keep it before replacing that
+            write_exr(folder / "linear.exr", linear)
+            linear_name = "linear.exr"
+    write_exr(folder / "image.exr", image)
+    write_png(folder / "image.png", image)
+    record.update(hash=digest, linear_file=linear_name, seconds_sensor=round(time.perf_counter() - t0, 3))
+    runfolder.write_text(folder / "render.json", json.dumps(record, indent=2) + "\n")
+    return record
+
+
+def update_exposure(folder: Path, config: Config, case_index: int, exposure_index: int, exposure: Exposure,
+                    variant: str, roi: bool, get_renderer, overwrite: bool = False, progress=None) -> str:  # fmt: skip
+    """Bring one exposure's folder up to date: "current" (nothing to do), "sensor" (the traced image is
+    current, only the sensor model is re-applied) or "rendered". get_renderer() gives the Renderer, made only
+    when something has to be traced."""
+    digest = content_hash(config, case_index, exposure_index, variant, roi)
+    if not overwrite and is_current(folder, digest):
+        return "current"
+    linear_digest = linear_hash(config, case_index, exposure_index, variant, roi)
+    if not overwrite and has_linear(folder, linear_digest):
+        resensor_exposure_to(folder, config, case_index, exposure_index, digest)
+        return "sensor"
+    render_exposure_to(folder, get_renderer(), exposure, exposure_seed(config, case_index, exposure_index), roi,
+                       digest, linear_digest, progress)  # fmt: skip
+    return "rendered"
+
+
+def _record(folder: Path) -> dict | None:
     stamp = folder / "render.json"
-    if not stamp.is_file() or not all((folder / n).is_file() for n in ("image.exr", "image.png", "truth.csv")):
-        return False
+    if not stamp.is_file():
+        return None
     try:
-        return json.loads(stamp.read_text(encoding="utf-8")).get("hash") == digest
+        return json.loads(stamp.read_text(encoding="utf-8"))
     except (OSError, json.JSONDecodeError):
+        return None
+
+
+def linear_file(folder: Path) -> str:
+    """Name of the exposure's noise-free render: linear.exr, or image.exr itself when the sensor was ideal."""
+    record = _record(folder) or {}
+    return record.get("linear_file", "linear.exr" if (folder / "linear.exr").is_file() else "image.exr")
+
+
+def read_windows(folder: Path) -> list[tuple[int, int, int, int, int]]:
+    """The ROI windows (x0, y0, w, h, target_id) of an exposure rendered in ROI mode; [] for a full frame."""
+    roi_csv = folder / "roi_windows.csv"
+    if not roi_csv.is_file():
+        return []
+    import csv
+
+    with open(roi_csv, newline="", encoding="utf-8") as fh:
+        cols = ("x0_px", "y0_px", "width_px", "height_px", "target_id")
+        return [tuple(int(r[c]) for c in cols) for r in csv.DictReader(fh)]
+
+
+def is_current(folder: Path, digest: str) -> bool:
+    if not all((folder / n).is_file() for n in ("image.exr", "image.png", "truth.csv")):
         return False
+    return (_record(folder) or {}).get("hash") == digest
+
+
+def has_linear(folder: Path, linear_digest: str) -> bool:
+    """Whether the folder keeps a noise-free render (and truth) of exactly these tracing inputs."""
+    record = _record(folder)
+    if record is None or record.get("linear_hash") != linear_digest:
+        return False
+    return (folder / linear_file(folder)).is_file() and (folder / "truth.csv").is_file()
 
 
 def main(
@@ -883,32 +940,44 @@ def main(
             )
     # the render stage adds to a run folder (it is the cache), so an existing folder is not an error
     run_dir = runfolder.prepare(out_dir, stem=f"render-{Path(config_path).stem}", overwrite=True)
-    renderer = Renderer(config)
+    from .variant import choose_variant
+
+    variant = choose_variant(config.render.variant).variant
     runfolder.write_inputs(run_dir, config)
+    renderer: list[Renderer] = []
+
+    def get_renderer() -> Renderer:
+        if not renderer:
+            renderer.append(Renderer(config))
+        return renderer[0]
+
     todo = []
     for ci in selected:
         for ei, exposure in enumerate(case_exposures(config, config.cases[ci])):
             folder = run_dir / "cases" / config.cases[ci].name / exposure_name(ei)
-            digest = content_hash(config, ci, ei, renderer.variant, roi)
-            if overwrite or not is_current(folder, digest):
-                todo.append((ci, ei, exposure, folder, digest))
+            if overwrite or not is_current(folder, content_hash(config, ci, ei, variant, roi)):
+                todo.append((ci, ei, exposure, folder))
     skipped = 2 * len(selected) - len(todo)
     if skipped and show_progress:
         print(f"render: {skipped} exposure(s) up to date, {len(todo)} to render", flush=True)
-    for ci, ei, exposure, folder, digest in todo:
+    done = {"rendered": 0, "sensor": 0}
+    for ci, ei, exposure, folder in todo:
         label = f"render case {config.cases[ci].name} {exposure_name(ei)}"
         with runfolder.fraction_bar(label, enabled=show_progress) as progress:
-            render_exposure_to(folder, renderer, exposure, exposure_seed(config, ci, ei), roi, digest, progress)
+            how = update_exposure(folder, config, ci, ei, exposure, variant, roi, get_renderer, overwrite, progress)
+        done[how] += 1
+    choice = get_renderer().choice if renderer else choose_variant(config.render.variant)
     runfolder.write_text(
         run_dir / "render.json",
         json.dumps(
             {
-                "variant": renderer.variant,
-                "libllvm": renderer.choice.libllvm,
-                "tried": renderer.choice.tried,
+                "variant": choice.variant,
+                "libllvm": choice.libllvm,
+                "tried": choice.tried,
                 "roi": roi,
                 "exposures": 2 * len(selected),
-                "rendered": len(todo),
+                "rendered": done["rendered"],
+                "sensor_only": done["sensor"],
             },
             indent=2,
         )

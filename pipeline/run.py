@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import functools
 import json
+import os
 import time
 import traceback
 from dataclasses import dataclass, field
@@ -74,19 +75,22 @@ def _variant(requested: str) -> str:
 
 
 def _stage_render(config: Config, ci: int, folder: Path) -> None:
-    """Both exposures of a case; renders whose content hash matches are reused."""
+    """Both exposures of a case; renders whose content hash matches are reused, and a render whose traced image
+    is current but whose sensor changed only gets the new sensor."""
     from . import render
     from .geometry import case_exposures
 
-    renderer = None
+    renderer: list = []
     variant = _variant(config.render.variant)
+
+    def get_renderer():
+        if not renderer:
+            renderer.append(render.Renderer(config))
+        return renderer[0]
+
     for ei, exposure in enumerate(case_exposures(config, config.cases[ci])):
-        out = folder / render.exposure_name(ei)
-        digest = render.content_hash(config, ci, ei, variant, config.render.roi)
-        if not render.is_current(out, digest):
-            renderer = renderer or render.Renderer(config)
-            render.render_exposure_to(out, renderer, exposure, render.exposure_seed(config, ci, ei),
-                                      config.render.roi, digest)  # fmt: skip
+        render.update_exposure(folder / render.exposure_name(ei), config, ci, ei, exposure, variant,
+                               config.render.roi, get_renderer)  # fmt: skip
 
 
 def _table(rows: list[dict[str, object]]) -> dict[str, np.ndarray]:
@@ -320,7 +324,54 @@ def _executor(workers: int, scheduler: str | None):
     from concurrent.futures import ProcessPoolExecutor
 
     # spawn, not fork: Dr.Jit and OpenMP-style thread pools do not survive a fork of a process that used them
-    return ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn")), None
+    pool = ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"),
+                               initializer=_watch_parent, initargs=(os.getpid(),))  # fmt: skip
+    return pool, None
+
+
+def _watch_parent(parent_pid: int, period_s: float = 1.0) -> None:
+    """Worker initializer: exit when the run that started this worker is gone. A killed `pipeline run` (SIGKILL,
+    or SIGTERM before its handler could shut the pool down) would otherwise leave its workers rendering on."""
+    import threading
+
+    def watch() -> None:
+        while True:
+            time.sleep(period_s)
+            if os.getppid() != parent_pid:
+                os._exit(143)
+
+    threading.Thread(target=watch, name="watch-parent", daemon=True).start()
+
+
+def _terminate_workers(executor) -> None:
+    """Cancel the cases not started and stop a local process pool's running workers now (Python >= 3.14 has a
+    method for it; before, the pool's process table, which shutdown clears, is the only handle). Interpreter
+    exit would otherwise wait for their cases to finish."""
+    from concurrent.futures import ProcessPoolExecutor
+
+    if not isinstance(executor, ProcessPoolExecutor):  # a Dask executor: its cluster owns the workers
+        executor.shutdown(wait=False)
+        return
+    if hasattr(executor, "terminate_workers"):
+        executor.terminate_workers()
+        return
+    processes = list((getattr(executor, "_processes", None) or {}).values())
+    executor.shutdown(wait=False, cancel_futures=True)
+    for process in processes:
+        process.terminate()
+
+
+def _terminate_on_sigterm() -> None:
+    """SIGTERM becomes SystemExit in the main thread, so that main's `finally` cancels the cases not started."""
+    import signal
+    import threading
+
+    if threading.current_thread() is threading.main_thread():
+
+        def stop(signum, frame):
+            raise SystemExit(128 + signum)
+
+        signal.signal(signal.SIGTERM, stop)
 
 
 def main(
@@ -340,7 +391,9 @@ def main(
     config = _load(config_path)
     run_dir = prepare_run_dir(config, config_path, out_dir, overwrite)
     runfolder.write_inputs(run_dir, config)
+    _terminate_on_sigterm()
     executor, client = _executor(workers, scheduler)
+    finished = False
     try:
         futures = [executor.submit(run_case, str(config_path.resolve()), i, str(run_dir.resolve()), 1)
                    for i in range(len(config.cases))]  # fmt: skip
@@ -351,8 +404,14 @@ def main(
                 if not pending:
                     break
         outcomes = [f.result() for f in futures]
+        finished = True
     finally:
-        executor.shutdown(wait=True)
+        # interrupted: drop the cases not started and do not wait for the running ones (local workers exit
+        # by themselves once this process is gone, `_watch_parent`); what finished stays on disk for a resume
+        if finished:
+            executor.shutdown(wait=True)
+        else:
+            _terminate_workers(executor)
         if client is not None:
             client.close()
     write_report(config, run_dir, outcomes)
@@ -378,7 +437,7 @@ def write_detect_summary(config: Config, run_dir: Path) -> None:
     for row in summary:
         columns.update(dict.fromkeys(row))
     runfolder.write_csv(run_dir / "detect_summary.csv", [{c: row.get(c, "") for c in columns} for row in summary])
-    blur, variance = detect.sensor_of(config)
+    blur, variance = detect.noise_model(config)
     report = detect.report_markdown(config, summary, blur, variance is not None)
     runfolder.write_text(run_dir / "detect_report.md", report)
 

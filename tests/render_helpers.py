@@ -12,7 +12,7 @@ from pipeline.config import Config, parse_config
 REPO = Path(__file__).resolve().parent.parent
 
 
-IDEAL_SENSOR = {"full_well_e": None, "read_noise_e": 0.0, "bits": None}
+IDEAL_SENSOR = {"white_e": None, "read_noise_e": 0.0, "bits": None}
 
 
 def tiny_config(

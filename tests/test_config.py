@@ -40,7 +40,8 @@ def test_minimal_config_gets_the_documented_defaults():
     assert cfg.camera("P-31").format_mm == (117.0, 90.0)
     assert len(cfg.test_object.x_m.values()) == 25 and len(cfg.test_object.z_m.values()) == 8
     sensor = cfg.render.sensor
-    assert (sensor.full_well_e, sensor.read_noise_e, sensor.bits, sensor.blur_sigma_px) == (20000.0, 10.0, 12, 0.0)
+    assert (sensor.white_e, sensor.full_well_e, sensor.read_noise_e, sensor.bits, sensor.blur_sigma_px) == (
+        20000.0, 30000.0, 10.0, 12, 0.0)  # fmt: skip
     assert (cfg.render.spp, cfg.render.edge_spp) == (4, 1024)
 
 

@@ -71,6 +71,60 @@ def test_noisy_centres_reach_the_cramer_rao_bound_and_the_covariance_is_honest(l
     assert np.mean(sig) == pytest.approx(crlb, rel=0.15)
 
 
+def test_disc_model_jacobian_is_the_derivative_of_the_model():
+    rng = np.random.default_rng(3)
+    vv, uu = np.mgrid[10:90, 10:90]
+    for _ in range(4):
+        p = np.array([50.3, 47.8, 20 + rng.normal(), 2 * rng.normal(), 18 + rng.normal(), 0.1, 0.8,
+                      0.05 + abs(rng.normal())])  # fmt: skip
+        u, v = uu.ravel().astype(float), vv.ravel().astype(float)
+        keep = np.abs(detect.edge_distance_px(p, u, v)[0]) < 5
+        u, v = u[keep], v[keep]
+        f, jac = detect.disc_model_jacobian(p, u, v)
+        np.testing.assert_allclose(f, detect.disc_model(p, u, v), atol=1e-14)
+        for k in range(8):
+            h = 1e-5 * max(1.0, abs(p[k]))
+            dp = np.zeros(8)
+            dp[k] = h
+            numeric = (detect.disc_model(p + dp, u, v) - detect.disc_model(p - dp, u, v)) / (2 * h)
+            # central differences are good to ~1e-6 of the column's scale here (truncation and rounding)
+            assert np.abs(jac[:, k] - numeric).max() <= 1e-5 * np.abs(numeric).max(), k
+
+
+def test_weighted_fit_reaches_the_bound_under_photon_noise(layout):
+    """The default sensor's variance grows 200x from black to white: an unweighted fit loses 10-30 % in RMS
+    (measured 1.30 x CRLB on 400 discs, 1.25 on the 120 here), the fit weighted by the variance it estimates
+    from its residuals gets 1.06-1.09; both see the same images, so the comparison is paired."""
+    import dataclasses
+
+    from pipeline.config import SensorConfig
+    from pipeline.sensor import apply_sensor, noise_model
+
+    sensor = SensorConfig()
+    rho = 22.0
+    crlb = detect.crlb_disc_px(rho, 0.0, 1.0, 0.0, noise_model(sensor)[1])
+    rng = np.random.default_rng(11)
+    size = 84
+    errs = {False: [], True: []}
+    sig = []
+    for _ in range(120):
+        c = np.array([size / 2, size / 2]) + rng.uniform(-0.5, 0.5, 2)
+        plate = synthetic.PlateInstance(0, synthetic.fronto_parallel(tuple(c), rho / layout.disc_radius_m))
+        image = apply_sensor(synthetic.synthetic_image((size, size), layout, [plate], fine=64), sensor, rng)
+        for weighted in (False, True):
+            settings = dataclasses.replace(detect.DetectSettings(), weighted=weighted)
+            fit = detect.fit_disc(image.astype(np.float64), c + 0.2, np.eye(2) * rho, settings, 4.0, 0.0, 1.0)
+            errs[weighted].append(fit.centre_px - c)
+            if weighted:
+                sig.append(np.sqrt(np.diag(fit.cov_px2)))
+    rms = {w: float(np.sqrt(np.mean(np.square(e)))) for w, e in errs.items()}
+    # 240 values: the RMS has ~4.6 % relative standard error (1.25 is 3.5 of them above 1.09)
+    assert rms[True] <= 1.25 * crlb, (rms, crlb)
+    assert rms[True] < rms[False], rms
+    # the reported covariance (sandwich on the weighted residuals) describes the weighted fit's error
+    assert float(np.sqrt(np.mean(np.square(sig)))) == pytest.approx(rms[True], rel=0.2)
+
+
 def test_closed_form_crlb_agrees_with_the_numeric_one_from_the_rendering_model(layout):
     var = lambda mu: np.full_like(np.asarray(mu, dtype=float), 0.02**2)  # noqa: E731
     for rho, blur in ((22.0, 0.0), (22.0, 0.7), (40.0, 1.5)):

@@ -16,6 +16,7 @@ from pipeline import render as R
 from pipeline.config import SensorConfig, parse_config
 from pipeline.errors import ConfigError
 from pipeline.geometry import case_exposures
+from pipeline.sensor import apply_sensor, sensor_variance
 
 from .render_helpers import REPO, disc_centroids_px, dump_on_failure, tiny_config
 
@@ -52,9 +53,7 @@ def test_roi_gives_the_same_target_pixels_as_full_frame(variant, tmp_path):
 
 
 def test_same_seed_same_variant_is_bitwise_identical_and_seeds_differ():
-    cfg = tiny_config(
-        spp=4, render={"sensor": {"full_well_e": 5000, "read_noise_e": 5, "bits": 12, "blur_sigma_px": 0.7}}
-    )
+    cfg = tiny_config(spp=4, render={"sensor": {"white_e": 5000, "read_noise_e": 5, "bits": 12, "blur_sigma_px": 0.7}})
     _, a = _render(cfg, seed=7)
     _, b = _render(cfg, seed=7)
     _, c = _render(cfg, seed=8)
@@ -103,30 +102,83 @@ def test_exr_round_trip_is_bitwise_and_writes_are_atomic(tmp_path, monkeypatch):
 def test_sensor_model_statistics():
     rng = np.random.default_rng(1)
     flat = np.full((400, 400), 0.5, dtype=np.float32)
-    s = SensorConfig(full_well_e=10000, read_noise_e=20, bits=None)
-    out = R.apply_sensor(flat, s, rng)
+    s = SensorConfig(white_e=10000, read_noise_e=20, bits=None)
+    out = apply_sensor(flat, s, rng)
     expected_var = (0.5 * 10000 + 20**2) / 10000**2  # Poisson + Gaussian, in radiance units
     assert out.mean() == pytest.approx(0.5, abs=3 * np.sqrt(expected_var / out.size))
     assert out.var() == pytest.approx(expected_var, rel=0.02)  # 160k samples: var's rel. SE ~0.35 %
-    only_bits = SensorConfig(full_well_e=None, read_noise_e=0, bits=3)
-    q = R.apply_sensor(np.linspace(0, 1, 1000, dtype=np.float32)[None], only_bits, rng)
+    only_bits = SensorConfig(white_e=None, read_noise_e=0, bits=3)
+    q = apply_sensor(np.linspace(0, 1, 1000, dtype=np.float32)[None], only_bits, rng)
     assert set(np.round(q.ravel() * 7, 6)) <= set(float(k) for k in range(8))
     spot = np.zeros((41, 41), dtype=np.float32)
     spot[20, 20] = 1.0
-    blurred = R.apply_sensor(spot, SensorConfig(blur_sigma_px=2.0, full_well_e=None, read_noise_e=0, bits=None), rng)
+    blurred = apply_sensor(spot, SensorConfig(blur_sigma_px=2.0, white_e=None, read_noise_e=0, bits=None), rng)
     assert blurred.sum() == pytest.approx(1.0, rel=1e-5)
     vv, uu = np.mgrid[0:41, 0:41]
     assert (blurred * (uu - 20) ** 2).sum() == pytest.approx(4.0, rel=1e-3)
-    ideal = SensorConfig(full_well_e=None, read_noise_e=0, bits=None)
+    ideal = SensorConfig(white_e=None, read_noise_e=0, bits=None)
     assert ideal.is_identity and not SensorConfig().is_identity
-    assert np.array_equal(R.apply_sensor(flat, ideal, rng), flat)
+    assert np.array_equal(apply_sensor(flat, ideal, rng), flat)
+
+
+def test_default_sensor_neither_clips_white_nor_censors_black():
+    # white sits at 2/3 of the well and black on a pedestal: both keep the mean and the variance of the model
+    rng = np.random.default_rng(2)
+    s = SensorConfig()
+    for level in (0.0, 1.0):
+        out = apply_sensor(np.full((500, 500), level, dtype=np.float32), s, rng).astype(np.float64)
+        var = float(sensor_variance(np.array([level]), s)[0])
+        assert out.mean() == pytest.approx(level, abs=4 * np.sqrt(var / out.size)), level
+        assert out.var() == pytest.approx(var, rel=0.02), level  # 250k samples: rel. SE ~0.3 %
+    # above the well the pixel saturates at the ADC's full scale (full well / white = 1.5 here)
+    bright = apply_sensor(np.full((10, 10), 2.0, dtype=np.float32), s, rng)
+    assert np.allclose(bright, 1.5)
+    # quantisation steps are of the full scale: 1.5 / 4095 in radiance
+    q = np.unique(apply_sensor(np.linspace(0, 1, 4001, dtype=np.float32)[None], s.model_copy(update={
+        "white_e": None, "read_noise_e": 0.0}), rng))  # fmt: skip
+    assert np.allclose(np.diff(q) / (1.0 / 4095), np.round(np.diff(q) / (1.0 / 4095)), atol=1e-3)
+
+
+def test_sensor_change_reapplies_the_sensor_without_tracing(tmp_path):
+    """A run folder rendered with one sensor, then the config's sensor changed: the traced image is kept
+    (linear hash), only the sensor is applied again, and the image is the one a full render gives."""
+    ideal = tiny_config(spp=4)
+    noisy = tiny_config(spp=4, render={"sensor": {"white_e": 2000, "read_noise_e": 5, "bits": 12}})
+    exposure = case_exposures(ideal, ideal.cases[0])[0]
+    folder = tmp_path / "a"
+    made = []
+
+    def get(config):
+        def factory():
+            made.append(1)
+            return R.Renderer(config)
+
+        return factory
+
+    variant = R.Renderer(ideal).variant
+    assert R.update_exposure(folder, ideal, 0, 0, exposure, variant, False, get(ideal)) == "rendered"
+    clean = R.read_exr(folder / "image.exr")
+    assert not (folder / "linear.exr").exists()  # the ideal sensor's image is the linear render itself
+    assert R.update_exposure(folder, noisy, 0, 0, exposure, variant, False, get(noisy)) == "sensor"
+    assert len(made) == 1, "a sensor change must not trace again"
+    assert np.array_equal(R.read_exr(folder / "linear.exr"), clean)
+    again = tmp_path / "b"
+    assert R.update_exposure(again, noisy, 0, 0, exposure, variant, False, get(noisy)) == "rendered"
+    assert np.array_equal(R.read_exr(folder / "image.exr"), R.read_exr(again / "image.exr"))
+    assert R.update_exposure(folder, noisy, 0, 0, exposure, variant, False, get(noisy)) == "current"
+    # and back: the noise-free image is restored from linear.exr
+    assert R.update_exposure(folder, ideal, 0, 0, exposure, variant, False, get(ideal)) == "sensor"
+    assert np.array_equal(R.read_exr(folder / "image.exr"), clean)
+    assert len(made) == 2
 
 
 def test_config_errors_say_what_and_how_to_fix():
     with pytest.raises(ConfigError, match="power of two"):
         tiny_config(spp=6)
-    with pytest.raises(ConfigError, match="needs full_well_e"):
-        tiny_config(render={"sensor": {"full_well_e": None, "read_noise_e": 3}})
+    with pytest.raises(ConfigError, match="needs white_e"):
+        tiny_config(render={"sensor": {"white_e": None, "read_noise_e": 3}})
+    with pytest.raises(ConfigError, match="saturation level and needs white_e"):
+        tiny_config(render={"sensor": {"full_well_e": 20000}})
     cfg_data = yaml.safe_load((REPO / "configs" / "paper_table1.yaml").read_text())
     cfg_data["cameras"] = {"P-31": {"preset": "P-31", "distortion": {"k1": 1e-5}}}
     cfg = parse_config(cfg_data)

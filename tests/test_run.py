@@ -66,6 +66,50 @@ def quick_run(tmp_path_factory):
     return out, renders
 
 
+def _children(pid: int) -> set[int]:
+    out = set()
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[1]) == pid:
+            out.add(int(stat.parent.name))
+    return out
+
+
+def _alive(pids: set[int]) -> set[int]:
+    alive = set()
+    for pid in pids:
+        try:
+            state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+        except OSError:
+            continue
+        if state != "Z":
+            alive.add(pid)
+    return alive
+
+
+def test_sigterm_stops_the_workers_too(tmp_path):
+    config = tmp_path / "tiny.yaml"
+    config.write_text(yaml.safe_dump(TINY))
+    out = tmp_path / "run"
+    proc = subprocess.Popen(_cmd(config, out, "--workers", "2"), cwd=REPO, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.PIPE)  # fmt: skip
+    deadline = time.time() + 120
+    workers: set[int] = set()
+    while proc.poll() is None and time.time() < deadline and not (out / "cases" / "good" / "stages").is_dir():
+        time.sleep(0.1)
+    workers = _children(proc.pid)
+    assert proc.poll() is None and workers, "the run should be busy in its workers"
+    proc.send_signal(signal.SIGTERM)
+    assert proc.wait(timeout=30) != 0
+    deadline = time.time() + 10
+    while _alive(workers) and time.time() < deadline:
+        time.sleep(0.2)
+    assert not _alive(workers), f"workers {_alive(workers)} outlived the run"
+
+
 def test_resume_after_a_killed_run_keeps_the_finished_renders(quick_run):
     out, renders = quick_run
     for path, mtime in renders.items():
