@@ -376,7 +376,6 @@ class Renderer:
         self.description = scene_description()
         self.obj = build_test_object(config.test_object)
         self.layout = plate_layout(config.test_object, self.description)
-        self._shapes = self._build_shapes()
         self._scenes: dict[tuple, tuple] = {}
         self._sampler = self.mi.load_dict({"type": "independent"})
 
@@ -424,6 +423,7 @@ class Renderer:
         props = mi.Properties()
         props["bsdf"] = black
         shapes["backing"] = self._mesh("backing", v, f, None, props)
+        self._vertices_mm = {"backing": v}
         # markers: one atlas, nearest filter so that each module is a sharp square at every scale
         atlas, cell = marker_atlas(lay, self.obj.target_id)
         t = lay.texture_modules
@@ -442,11 +442,14 @@ class Renderer:
                    "wrap_mode": "clamp"}  # fmt: skip
         props["emitter"] = mi.load_dict({"type": "area", "radiance": texture})
         shapes["markers"] = self._mesh("markers", v, f, uv, props)
+        self._vertices_mm["markers"] = v
         # discs: analytic, radius exact, centred on the target point, normal towards the stations
         disk_from_local = np.column_stack([[1.0, 0, 0], [0, 0, 1.0], [0, -1.0, 0]]) * (
             lay.disc_radius_m * WORLD_MM_PER_M
         )
-        for k, p in enumerate(world_mm_from_object_m(self.obj.points_m)):
+        self._disk_from_local = disk_from_local
+        self._disc_centres_mm = world_mm_from_object_m(self.obj.points_m)
+        for k, p in enumerate(self._disc_centres_mm):
             m = np.eye(4)
             m[:3, :3] = disk_from_local
             m[:3, 3] = p
@@ -473,7 +476,8 @@ class Renderer:
                 "sampler": {"type": mi_sampler, "sample_count": rc.spp},
             }  # fmt: skip
             integ = dict(self.description["integrator"])
-            scene = mi.load_dict({"type": "scene", "integrator": integ, "sensor": mi_sensor, **self._shapes})
+            # shapes per scene: aim() moves them, and a mesh shared by two scenes would move in both
+            scene = mi.load_dict({"type": "scene", "integrator": integ, "sensor": mi_sensor, **self._build_shapes()})
             self._scenes[key] = (scene, mi.traverse(scene))
         return self._scenes[key]
 
@@ -482,15 +486,37 @@ class Renderer:
         check_camera(exposure.camera, self.variant)
         scene, params = self.scene(exposure.camera, film)
         self._camera = exposure.camera
-        # the ray frame of trace_pixels: world direction = world_from_cam @ (x_px, -c_px, z_px)
-        self._origin_world = world_mm_from_object_m(exposure.position_m)
+        # The world origin is put at the station: in float32, a camera and targets 11 m from the origin saw their
+        # discs 0.0002 px to the right (noise-free, every target, both photos), against 0.00003 px at 0 m — the
+        # intersection subtracts large coordinates. Relative to the station the paper's coordinates stay whole
+        # millimetres, so moving the scene is exact.
+        self._world_origin_mm = world_mm_from_object_m(exposure.position_m)
+        self._place_shapes(params, self._world_origin_mm)
+        # the ray frame of trace_pixels: world direction = world_from_cam @ (x_px, -c_px, z_px), from the origin
+        self._origin_world = np.zeros(3)
         self._world_from_cam = WORLD_FROM_OBJECT @ np.asarray(exposure.cam_from_object, dtype=float).T
         m = np.eye(4)
         m[:3, :3] = mitsuba_to_world(exposure.cam_from_object)
-        m[:3, 3] = self._origin_world
         params["sensor.to_world"] = self.mi.ScalarTransform4f(m.tolist())
         params.update()
         return scene, params
+
+    def world_mm(self, points_m: np.ndarray) -> np.ndarray:
+        """(..., 3) Mitsuba world points in mm of object points (..., 3) m, for the exposure last aimed at."""
+        return world_mm_from_object_m(points_m) - self._world_origin_mm
+
+    def _place_shapes(self, params, origin_mm: np.ndarray) -> None:
+        """Move every shape of a scene so that the world point origin_mm (3,) becomes the origin."""
+        for name in ("backing", "markers"):
+            key = f"{name}.vertex_positions"
+            v = self._vertices_mm[name] - origin_mm
+            params[key] = type(params[key])(np.ascontiguousarray(v, dtype=np.float32).ravel())
+        for k, centre in enumerate(self._disc_centres_mm):
+            m = np.eye(4)
+            m[:3, :3] = self._disk_from_local
+            m[:3, 3] = centre - origin_mm
+            key = f"disc{k:04d}.to_world"
+            params[key] = type(params[key])(m.tolist())
 
     def _crop(self, params, x0: int, y0: int, w: int, h: int) -> None:
         params["sensor.film.crop_offset"] = self.mi.ScalarPoint2u(x0, y0)

@@ -139,7 +139,7 @@ def test_occlusion_truth_brackets_mitsuba_ray_casts(paper_case_renderer):
         d = (pts - centre).reshape(-1, 3)
         dist = np.linalg.norm(d, axis=1)
         dw = (d / dist[:, None]) @ R.WORLD_FROM_OBJECT.T
-        ow = np.repeat(R.world_mm_from_object_m(centre)[None], len(d), axis=0)
+        ow = np.repeat(renderer.world_mm(centre)[None], len(d), axis=0)
         ray = mi.Ray3f(mi.Point3f(*ow.T.astype(np.float32)), mi.Vector3f(*dw.T.astype(np.float32)))
         si = scene.ray_intersect(ray)
         t_hit_mm = np.array(si.t)
