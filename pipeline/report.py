@@ -311,6 +311,30 @@ MODE_TEXT = {
 }
 
 
+# measured / predicted within 1 +- this on every axis is the acceptance line for a prediction that "told the truth"
+AGREEMENT = 0.15
+
+
+def _agreement(rows, mode: str) -> list[str]:
+    """A sentence: how many cases have measured / covariance within 1 +- AGREEMENT on all axes, the worst one,
+    and how wide the 95 % intervals were against that band (a band narrower than the interval decides nothing)."""
+    ratios = np.array([o.modes[mode].verdict.ratio for o in rows])
+    half = np.array([(o.modes[mode].verdict.hi - o.modes[mode].verdict.lo) / 2 for o in rows])
+    inside = np.all(np.abs(ratios - 1) <= AGREEMENT, axis=1)
+    worst = np.unravel_index(np.argmax(np.abs(ratios - 1)), ratios.shape)
+    text = (f"measured / covariance within [{1 - AGREEMENT:.2f}, {1 + AGREEMENT:.2f}] on all three axes: "
+            f"{int(inside.sum())} of {len(rows)} cases; farthest: case {rows[worst[0]].name} {AXES[worst[1]]} "
+            f"{ratios[worst]:.3f}; 95 % interval half-widths {half.min():.3f}–{half.max():.3f} (median "
+            f"{np.median(half):.3f})")  # fmt: skip
+    if mode == "image":
+        rho = np.array([o.modes[mode].repetition_correlation for o in rows])
+        text += f"; repetition correlation ρ median {np.median(rho):.2f}, up to {rho.max():.2f}"
+    outside = [f"{o.name} ({' / '.join(f'{x:.2f}' for x in r)})" for o, r, ok in zip(rows, ratios, inside) if not ok]
+    if outside:
+        text += "; outside: " + ", ".join(outside)
+    return [text + ".", ""]
+
+
 def _mode_table(outcomes, mode: str) -> list[str]:
     rows = [o for o in outcomes if o.ok and mode in o.modes]
     if not rows:
@@ -346,6 +370,7 @@ def _mode_table(outcomes, mode: str) -> list[str]:
             "off as a whole, not by the chance of one case."
         )
         out.append("")
+    out.extend(_agreement(rows, mode))
     out.append("measured / predicted for every model (X / Y / Z):")
     out.append("")
     methods = list(rows[0].modes[mode].predicted_mm)

@@ -162,13 +162,17 @@ def test_quick_run_end_to_end(quick_run):
         # 53 targets of case 17 station 2): each image within 3 of them of the 1.5 done-when line ...
         assert 0 < crlb and ratio <= 1.5 * (1 + 3 / math.sqrt(4 * n))
         num, den = num + n * (ratio * crlb) ** 2, den + n * crlb**2
-    # ... and all 535 targets together (SE 2 %) within 1.5 x the bound (measured 1.37)
+    # ... and all 535 targets together (SE 2 %) within 1.5 x the bound (measured 1.27)
     assert math.sqrt(num / den) <= 1.5
     assert "RMS / CRLB" in (out / "detect_report.md").read_text()
     points = _rows(out / "cases" / "7" / "points.csv")
     assert len(points) == int(rows["7"]["n_measured"]) and {"error_X_mm", "plane"} <= set(points[0])
     md = (out / "report.md").read_text()
     assert "## Verdicts" in md and "comparator mode" in md and "![" in md
+    # the agreement line counts the cases whose three image-mode ratios are within 1 +- 0.15, as in the CSV
+    inside = sum(all(abs(float(r[f"ratio_covariance_{a}"]) - 1) <= 0.15 for a in "XYZ") for r in rows.values())
+    image_section = md.split("### image mode", 1)[1]
+    assert f"within [0.85, 1.15] on all three axes: {inside} of 2 cases" in image_section
     for fig in ("ratio_comparator.png", "ratio_image.png", "image_residuals.png"):
         assert (out / "figures" / fig).read_bytes()[:4] == b"\x89PNG"
 
