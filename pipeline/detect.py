@@ -526,6 +526,8 @@ def _lm(model: _CachedModel, params: np.ndarray):
 # is a ratio of ~200 for the default sensor (the fit must follow it: RMS / CRLB 1.30 unweighted, 1.08 weighted on
 # 22-px analytic discs), and a floor keeps a poorly estimated level from handing a few pixels all the weight.
 _NOISE_FLOOR = 1e-3
+# the significance (in the fit's sigma) an ellipticity needs before its tilt is corrected (detect_image)
+ANISOTROPY_SIGMAS = 6.0
 
 
 def _noise_sd(params: np.ndarray, u: np.ndarray, v: np.ndarray, resid: np.ndarray) -> np.ndarray:
@@ -783,9 +785,12 @@ def detect_image(
             cp = fit.cov_params
             anisotropy = math.hypot(m11 - m22, 2 * m12)  # eigenvalue difference of M, px
             sigma_aniso = math.sqrt(max(0.5 * (cp[2, 2] + cp[4, 4] - 2 * cp[2, 4] + 4 * cp[3, 3]), 0.0))
-            # a disc whose ellipticity is within its noise (Rayleigh 3.5 sigma: 0.2 % false alarms) is taken as
-            # parallel to the image plane: its tilt would be sqrt-noise (ellipticity ~ tilt^2) and correcting
-            # with it adds more error than it removes (measured, docs/detect.md)
+            # a disc whose ellipticity is within its noise is taken as parallel to the image plane: its tilt
+            # would be sqrt-noise (ellipticity ~ tilt^2) and correcting with it adds more error than it removes
+            # (measured, docs/detect.md). 6 sigma, not 3.5: the reported sigma is ~10 % low (Rayleigh median of
+            # 8043 fronto-parallel paper detections: 1.10), so 3.5 let 74 of them through where 18 were
+            # expected, and two of those took the marker's mirror pose and moved by 0.06 and 0.11 px; at 6 sigma
+            # a false alarm is ~3e-7 per disc (a real tilt left below it: < 1.1 deg, < 0.002 px, on those discs)
             # ... and one too small to matter is not corrected either: a tilt alpha gives an anisotropy of about
             # rho alpha^2 / 2 and a correction of about rho^2 alpha / c, so below 0.5 (tol c / rho^1.5)^2 the
             # skipped correction is under `eccentricity_tolerance_px` (noise-free images: the fit's own sigma is
@@ -793,7 +798,7 @@ def detect_image(
             floor_aniso = 0.0
             if intrinsics is not None:
                 floor_aniso = 0.5 * (settings.eccentricity_tolerance_px * intrinsics.c_px / rho**1.5) ** 2
-            significant = anisotropy > max(3.5 * sigma_aniso, floor_aniso)
+            significant = anisotropy > max(ANISOTROPY_SIGMAS * sigma_aniso, floor_aniso)
             if eccentricity == "pose" and not significant:
                 centre = fit.centre_px.copy()
             elif eccentricity == "pose":
