@@ -73,6 +73,7 @@ def main() -> None:
         "touched) and print the noise-free figures",
     )
     ap.add_argument("--jobs", type=int, default=2, help="processes for --noise-free")
+    ap.add_argument("--cases", default=None, help="with --noise-free: only these cases (comma-separated names)")
     args = ap.parse_args()
 
     config = load_config(args.config)
@@ -143,11 +144,14 @@ def noise_free_figures(args, config, layout) -> None:
     from concurrent.futures import ProcessPoolExecutor
 
     run = Path(args.run)
+    wanted = None if args.cases is None else set(args.cases.split(","))
     todo = [
         (args.config, case.name, str(folder))
         for case in config.cases
+        if wanted is None or case.name in wanted
         for folder in sorted((run / "cases" / case.name).glob("station*"))
-        if (folder / "linear.exr").is_file()
+        # render.json is written last: an exposure still being rendered is left out
+        if (folder / "linear.exr").is_file() and (folder / "render.json").is_file()
     ]
     print(f"\n# Noise-free renders (linear.exr) of {run}, {len(todo)} exposures, {args.jobs} processes")
     print("| case/station | found / visible | misid. | false | mean u, v px | RMS u, v px | scale u, v (1e-8) |")
@@ -233,6 +237,9 @@ def run_figures(args) -> None:
         t = time.perf_counter()
         detect.main(args.config, run, show_progress=True)
         wall = time.perf_counter() - t
+    if not (run / "detect_summary.csv").is_file():
+        print(f"\n# {run}: no detect_summary.csv yet (the run writes it when every case is done)")
+        return
     if True:
         with (run / "detect_summary.csv").open() as fh:
             rows = list(csv.DictReader(fh))
