@@ -166,14 +166,14 @@ def noise_free_figures(args, config, layout) -> None:
             bad_total += e["n_misidentified"] + e["n_false"]
             print(
                 f"| {e['name']} | {e['n_found']}/{e['n_visible']} | {e['n_misidentified']} | "
-                f"{e['n_false']} | {e['mean_u_px']:+.4f}, {e['mean_v_px']:+.4f} | "
-                f"{e['rms_u_px']:.4f}, {e['rms_v_px']:.4f} | {e['scale'][0] * 1e8:+.1f}, {e['scale'][1] * 1e8:+.1f} |",
+                f"{e['n_false']} | {e['mean_u_px']:+.5f}, {e['mean_v_px']:+.5f} | "
+                f"{e['rms_u_px']:.5f}, {e['rms_v_px']:.5f} | {e['scale'][0] * 1e8:+.1f}, {e['scale'][1] * 1e8:+.1f} |",
                 flush=True,
             )
     if vis_total:
         print(
             f"noise-free: found {found_total} / {vis_total}, misidentified + false {bad_total}; worst |mean| "
-            f"{worst_mean:.4f} px, worst RMS {worst_rms:.4f} px (done-when <= 0.01, <= 0.02)"
+            f"{worst_mean:.5f} px, worst RMS {worst_rms:.5f} px (done-when <= 0.01, <= 0.02)"
         )
 
 

@@ -352,14 +352,10 @@ def edge_distance_px(params: np.ndarray, u: np.ndarray, v: np.ndarray) -> tuple[
     return d, ang
 
 
-def _g2(x: np.ndarray, sigma: float) -> np.ndarray:
-    """Second antiderivative in x of Phi(-x / sigma): ((x^2 + sigma^2) Phi(-z) - sigma x phi(z)) / 2."""
-    return _g_terms(x, sigma)[0]
-
-
 def _g_terms(x: np.ndarray, sigma: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(g2, dg2/dx, dg2/dsigma) at x, sharing one Phi and one phi: dg2/dx = x Phi(-z) - sigma phi(z) (the first
-    antiderivative) and dg2/dsigma = sigma Phi(-z), z = x / sigma."""
+    """(g2, dg2/dx, dg2/dsigma) at x: g2 = ((x^2 + sigma^2) Phi(-z) - sigma x phi(z)) / 2 is the second
+    antiderivative in x of Phi(-x / sigma), dg2/dx = x Phi(-z) - sigma phi(z) the first, dg2/dsigma =
+    sigma Phi(-z); z = x / sigma, one Phi and one phi shared."""
     z = x / sigma
     cdf = ndtr(-z)
     sphi = sigma * np.exp(-0.5 * z * z) / math.sqrt(2 * math.pi)
@@ -391,7 +387,7 @@ def pixel_edge_profile(d: np.ndarray, nx: np.ndarray, ny: np.ndarray, sigma: flo
     """Fraction (N,) of a unit pixel, blurred by a Gaussian of `sigma` px, that lies inside a straight edge at
     signed distance d from the pixel centre with unit normal (nx, ny): exact pixel-area integral of the
     blurred step. The square's projection on the normal is the sum of two uniforms of widths |nx| and |ny|,
-    so the result is a second divided difference of `_g2`. Why exact and not Phi(-d / w): the Gaussian
+    so the result is a second divided difference of g2 (`_g_terms`). Why exact and not Phi(-d / w): the Gaussian
     stand-in for box ⊗ blur depends on the edge's angle to the pixel grid and left a 0.002 px centre error."""
     return _profile_terms(d, nx, ny, sigma, derivatives=False)[0]
 
@@ -518,8 +514,10 @@ class _CachedModel:
 def _lm(model: _CachedModel, params: np.ndarray):
     from scipy.optimize import least_squares
 
-    return least_squares(model.residual, params, jac=model.jacobian, method="lm", x_scale="jac",
-                         xtol=1e-10, ftol=1e-10)  # fmt: skip
+    # a fit that runs away (a bad candidate, rejected afterwards) overflows in the edge width: not worth a warning
+    with np.errstate(over="ignore", invalid="ignore"):
+        return least_squares(model.residual, params, jac=model.jacobian, method="lm", x_scale="jac",
+                             xtol=1e-10, ftol=1e-10)  # fmt: skip
 
 
 # Smallest variance allowed, as a fraction of the largest: photon noise on white against read noise on black
