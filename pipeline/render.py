@@ -879,6 +879,20 @@ def resensor_exposure_to(folder: Path, config: Config, case_index: int, exposure
     return record
 
 
+class LazyRenderer:
+    """get_renderer for update_exposure: the Renderer (a Mitsuba scene build) is made on the first call only,
+    so that exposures that are current, or need only the sensor, never build one. `made`: it, or None."""
+
+    def __init__(self, config: Config):
+        self.config = config
+        self.made: Renderer | None = None
+
+    def __call__(self) -> Renderer:
+        if self.made is None:
+            self.made = Renderer(self.config)
+        return self.made
+
+
 def update_exposure(folder: Path, config: Config, case_index: int, exposure_index: int, exposure: Exposure,
                     variant: str, roi: bool, get_renderer, overwrite: bool = False, progress=None) -> str:  # fmt: skip
     """Bring one exposure's folder up to date: "current" (nothing to do), "sensor" (the traced image is
@@ -968,15 +982,10 @@ def main(
     run_dir = runfolder.prepare(out_dir, stem=f"render-{Path(config_path).stem}", overwrite=True)
     from .variant import choose_variant
 
-    variant = choose_variant(config.render.variant).variant
+    probed = choose_variant(config.render.variant)
+    variant = probed.variant
     runfolder.write_inputs(run_dir, config)
-    renderer: list[Renderer] = []
-
-    def get_renderer() -> Renderer:
-        if not renderer:
-            renderer.append(Renderer(config))
-        return renderer[0]
-
+    get_renderer = LazyRenderer(config)
     todo = []
     for ci in selected:
         for ei, exposure in enumerate(case_exposures(config, config.cases[ci])):
@@ -992,7 +1001,7 @@ def main(
         with runfolder.fraction_bar(label, enabled=show_progress) as progress:
             how = update_exposure(folder, config, ci, ei, exposure, variant, roi, get_renderer, overwrite, progress)
         done[how] += 1
-    choice = get_renderer().choice if renderer else choose_variant(config.render.variant)
+    choice = get_renderer.made.choice if get_renderer.made else probed
     runfolder.write_text(
         run_dir / "render.json",
         json.dumps(

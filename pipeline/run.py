@@ -80,14 +80,8 @@ def _stage_render(config: Config, ci: int, folder: Path) -> None:
     from . import render
     from .geometry import case_exposures
 
-    renderer: list = []
     variant = _variant(config.render.variant)
-
-    def get_renderer():
-        if not renderer:
-            renderer.append(render.Renderer(config))
-        return renderer[0]
-
+    get_renderer = render.LazyRenderer(config)
     for ei, exposure in enumerate(case_exposures(config, config.cases[ci])):
         render.update_exposure(folder / render.exposure_name(ei), config, ci, ei, exposure, variant,
                                config.render.roi, get_renderer)  # fmt: skip
