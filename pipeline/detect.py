@@ -528,12 +528,13 @@ _NOISE_FLOOR = 1e-3
 ANISOTROPY_SIGMAS = 6.0
 
 
-def _noise_sd(params: np.ndarray, u: np.ndarray, v: np.ndarray, resid: np.ndarray) -> np.ndarray:
-    """(N,) noise standard deviation of each pixel, from the fit's own residuals (N,): the variance as a
-    straight line in the pixel's level between background and disc, var = v0 + (v1 - v0) t (photon noise is
-    linear in the signal, read noise constant), fitted to resid^2. No sensor model is assumed, so it holds for
-    any camera."""
-    t = np.clip((disc_model(params, u, v) - params[5]) / params[6], 0.0, 1.0)
+def _noise_sd(params: np.ndarray, model: np.ndarray, val: np.ndarray) -> np.ndarray:
+    """(N,) noise standard deviation of each pixel, from the fit's own residuals model - val (N,): the variance
+    as a straight line in the pixel's level between background and disc, var = v0 + (v1 - v0) t (photon noise
+    is linear in the signal, read noise constant), fitted to resid^2. No sensor model is assumed, so it holds
+    for any camera."""
+    resid = model - val
+    t = np.clip((model - params[5]) / params[6], 0.0, 1.0)
     design = np.column_stack([1.0 - t, t])
     (v0, v1), *_ = np.linalg.lstsq(design, resid * resid, rcond=None)
     top = max(v0, v1, 1e-30)
@@ -589,18 +590,17 @@ def fit_disc(
         # restart the edge width where the first fit started: near zero (unblurred renders) the model's
         # derivative in it vanishes and LM can stall in a shallow minimum (measured: 0.012 vs 0.007 px)
         params[7] = max(params[7], 0.5)
-    resid = disc_model(params, u, v) - val
     weight = np.ones_like(val)
     if settings.weighted:
-        weight = 1.0 / _noise_sd(params, u, v, resid)
+        weight = 1.0 / _noise_sd(params, disc_model(params, u, v), val)
         refit = _lm(_CachedModel(u, v, val, weight), params)
         if refit.success:
             params, res = refit.x, refit
             params[7] = abs(params[7])
-            resid = disc_model(params, u, v) - val
+    model, jac = disc_model_jacobian(params, u, v)
+    resid = model - val
     dof = max(len(u) - len(params), 1)
     sigma2 = float(resid @ resid) / dof
-    _, jac = disc_model_jacobian(params, u, v)
     jac = jac * weight[:, None]
     wresid = resid * weight
     try:

@@ -493,7 +493,6 @@ class Renderer:
         self._world_origin_mm = world_mm_from_object_m(exposure.position_m)
         self._place_shapes(params, self._world_origin_mm)
         # the ray frame of trace_pixels: world direction = world_from_cam @ (x_px, -c_px, z_px), from the origin
-        self._origin_world = np.zeros(3)
         self._world_from_cam = WORLD_FROM_OBJECT @ np.asarray(exposure.cam_from_object, dtype=float).T
         m = np.eye(4)
         m[:3, :3] = mitsuba_to_world(exposure.cam_from_object)
@@ -601,7 +600,7 @@ class Renderer:
         b0 = math.floor(film.cy_px + 0.5)
         a1, b1 = film.cx_px + 0.5 - a0, film.cy_px + 0.5 - b0
         rot = self._world_from_cam
-        origin = mi.Point3f(*(float(v) for v in self._origin_world))
+        origin = mi.Point3f(0.0, 0.0, 0.0)  # the station: aim() put the world origin there
         out = np.zeros(len(pixel_index), dtype=np.float64)
         per_launch = max(1, CHUNK_SAMPLES // spp)
         # One lane per (pixel, sample), the sample number j a lane variable: one compiled kernel per launch
@@ -672,7 +671,7 @@ class Renderer:
         rc = self.render_config
         roi = rc.roi if roi is None else roi
         film = film_geometry(exposure.camera, exposure.coverage_mm)
-        mitsuba_seed, noise_seed = seed_seq.spawn(2)
+        mitsuba_seed, noise_seed = split_seed(seed_seq)
         seed = int(mitsuba_seed.generate_state(1, dtype=np.uint32)[0] >> 1)  # < 2^31, leaves room for windows
         windows = roi_windows(self.obj, exposure, film, self.layout, rc.roi_margin_px) if roi else None
         linear, seconds, samples = self.render_linear(exposure, film, seed, windows, progress)
@@ -687,6 +686,13 @@ class Renderer:
 def exposure_seed(config: Config, case_index: int, exposure_index: int) -> np.random.SeedSequence:
     """The seed of one exposure: a child of render.seed keyed by its case and station position."""
     return np.random.SeedSequence(config.render.seed, spawn_key=(case_index, exposure_index))
+
+
+def split_seed(seed_seq: np.random.SeedSequence) -> tuple[np.random.SeedSequence, np.random.SeedSequence]:
+    """(tracing seed, sensor-noise seed) of an exposure's seed: one definition for the full render and for a
+    sensor re-applied to a kept linear render, which must draw the same noise."""
+    tracing, noise = seed_seq.spawn(2)
+    return tracing, noise
 
 
 def exposure_name(exposure_index: int) -> str:
@@ -867,7 +873,7 @@ def resensor_exposure_to(folder: Path, config: Config, case_index: int, exposure
     sensor_cfg = config.render.sensor
     image = linear
     if not sensor_cfg.is_identity:
-        noise_seed = exposure_seed(config, case_index, exposure_index).spawn(2)[1]
+        noise_seed = split_seed(exposure_seed(config, case_index, exposure_index))[1]
         image = sensor.sensor_image(linear, sensor_cfg, np.random.default_rng(noise_seed), read_windows(folder))
         if linear_name == "image.exr":  # the linear image was the image itself: keep it before replacing that
             write_exr(folder / "linear.exr", linear)
