@@ -26,12 +26,16 @@ REPO = Path(__file__).resolve().parent.parent
 STAGES = ("predict", "render", "detect", "compare")
 
 
-def summarise(run_dir: Path) -> dict[str, float]:
+def summarise(run_dir: Path) -> tuple[dict[str, float], float]:
+    """(seconds per stage summed over cases, of the detect stage's the seconds tracing realisations)."""
     totals = dict.fromkeys(STAGES, 0.0)
+    tracing = 0.0
     for stamp in run_dir.glob("cases/*/stages/*.json"):
         if stamp.stem in totals:
-            totals[stamp.stem] += json.loads(stamp.read_text())["seconds"]
-    return totals
+            record = json.loads(stamp.read_text())
+            totals[stamp.stem] += record["seconds"]
+            tracing += record.get("realisation_tracing_seconds", 0.0)
+    return totals, tracing
 
 
 def main() -> None:
@@ -62,7 +66,7 @@ def main() -> None:
         t0 = time.perf_counter()
         subprocess.run(cmd, cwd=REPO, check=True)
         wall = time.perf_counter() - t0
-    totals = summarise(run_dir)
+    totals, tracing = summarise(run_dir)
     n_cases = len(list(run_dir.glob("cases/*/stages/compare.json")))
     label = args.folder or config.stem + (" ROI" if args.roi else " full frame")
     print(f"run {label}: {n_cases} cases finished")
@@ -71,6 +75,7 @@ def main() -> None:
         print(f"  whole command {wall:.1f} s{target}")
     for stage in STAGES:
         print(f"  {stage:8s} {totals[stage]:8.1f} s summed over cases")
+    print(f"  (of detect: {tracing:.1f} s tracing the rim pixels of the image-mode realisations)")
 
 
 if __name__ == "__main__":

@@ -1,5 +1,6 @@
 # CI-sized end-to-end run: one case per camera (paper cases 7 and 17) at a coarser pixel pitch (30 µm instead of
-# 10 µm, ~1/9 of the pixels) with targets 1.5 x larger so that every marker still decodes (>= 6 px per module).
+# 10 µm, ~1/9 of the pixels) with targets 1.5 x larger so that every marker still decodes (>= 6 px per module),
+# and every third target column: a third of the targets, since the rim passes and the disc fits scale with them.
 name: quick
 image_sigma_um: 5.0
 simulation:
@@ -12,7 +13,7 @@ compare:
   seed: 7
 test_object:
   planes_y_m: [0, 2, 3]
-  x_m: {start: 0, stop: 24, step: 1}
+  x_m: {start: 0, stop: 24, step: 3}
   z_m: {start: 0, stop: 14, step: 2}
   target_diameter_m: 0.3
 cameras:

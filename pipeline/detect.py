@@ -408,7 +408,9 @@ def _edge_geometry_jacobian(params: np.ndarray, u: np.ndarray, v: np.ndarray):
     """d, nx, ny (N,) of `_edge_geometry` and their derivatives (5, N) in (cu, cv, m11, m12, m22).
 
     With N = M^-1, e = x - c, y = N e, s = |y|, q = N y: d = s (s - 1) / |q|, (nx, ny) = |q| / |q|; each
-    parameter moves y by dy = dN e + N de (de = -dc, dN = -N dM N) and q by dN y + N dy."""
+    parameter moves y by dy = dN e + N de (de = -dc, dN = -N dM N) and q by dN y + N dy. Both are affine in e
+    (dq = (dN N + N dN) e + N N de), so every derivative is one (10, 3) @ (3, N) product: at ~1000 pixels per
+    disc the cost is numpy's per-call overhead, not the arithmetic."""
     cu, cv, m11, m12, m22 = params[:5]
     det = m11 * m22 - m12 * m12
     nm = np.array([[m22, -m12], [-m12, m11]]) / det
@@ -417,18 +419,23 @@ def _edge_geometry_jacobian(params: np.ndarray, u: np.ndarray, v: np.ndarray):
     s = np.sqrt(y1 * y1 + y2 * y2) + 1e-12
     q1, q2 = nm[0, 0] * y1 + nm[0, 1] * y2, nm[1, 0] * y1 + nm[1, 1] * y2
     qn = np.sqrt(q1 * q1 + q2 * q2)
-    d = s * (s - 1.0) / qn
-    nx, ny = np.abs(q1) / qn, np.abs(q2) / qn
-    dn = np.zeros((5, 2, 2))
-    dn[2:] = -nm @ _UNIT_M @ nm
-    n_de = np.zeros((5, 2))
-    n_de[:2] = -nm.T  # N de for de = -(1, 0), -(0, 1)
-    c = dn[:, :, :, None]  # (5, 2, 2, 1) against (N,) pixel arrays
-    dy1 = c[:, 0, 0] * e1 + c[:, 0, 1] * e2 + n_de[:, 0, None]
-    dy2 = c[:, 1, 0] * e1 + c[:, 1, 1] * e2 + n_de[:, 1, None]
-    dq1 = c[:, 0, 0] * y1 + c[:, 0, 1] * y2 + nm[0, 0] * dy1 + nm[0, 1] * dy2
-    dq2 = c[:, 1, 0] * y1 + c[:, 1, 1] * y2 + nm[1, 0] * dy1 + nm[1, 1] * dy2
     inv_qn = 1.0 / qn
+    d = s * (s - 1.0) * inv_qn
+    nx, ny = np.abs(q1) * inv_qn, np.abs(q2) * inv_qn
+    # rows (dy1 of the 5 parameters, dy2 of them), columns the coefficients of (e1, e2, 1)
+    a_y = np.zeros((10, 3))
+    a_q = np.zeros((10, 3))
+    for i in range(2):  # cu, cv: de = -unit, dN = 0
+        a_y[[i, 5 + i], 2] = -nm[:, i]
+        a_q[[i, 5 + i], 2] = -(nm @ nm)[:, i]
+    for i in range(3):  # m11, m12, m22: de = 0
+        dn = -nm @ _UNIT_M[i] @ nm
+        a_y[[2 + i, 7 + i], :2] = dn
+        a_q[[2 + i, 7 + i], :2] = dn @ nm + nm @ dn
+    basis = np.stack([e1, e2, np.ones_like(e1)])
+    dy = a_y @ basis
+    dq = a_q @ basis
+    dy1, dy2, dq1, dq2 = dy[:5], dy[5:], dq[:5], dq[5:]
     dqn = (q1 * dq1 + q2 * dq2) * inv_qn
     jd = ((2.0 * s - 1.0) / s * (y1 * dy1 + y2 * dy2) - d * dqn) * inv_qn
     jx = (np.sign(q1) * dq1 - nx * dqn) * inv_qn

@@ -328,19 +328,69 @@ def disc_rim_pixels(
     return np.unique(np.concatenate(marks)).astype(np.uint32)
 
 
+def plate_outline_pixels(obj: TestObject, exposure: Exposure, film: FilmGeometry, layout: PlateLayout) -> np.ndarray:
+    """(H, W) bool: pixels within one pixel of a projected plate outline (black backing or white quiet square).
+    Occlusion makes features of any width there: a far plate's white square peeking past a near backing can be
+    a sliver that no sample of a 1-spp pass hits (measured: 8 pixels on the two P-31 frames of
+    configs/quick.yaml), so the adaptive base pass always traces them at spp."""
+    mask = np.zeros((film.height_px, film.width_px), dtype=bool)
+    rects = [(layout.plate_min_m, layout.plate_max_m, -layout.backing_offset_m),
+             (layout.quiet_min_m, layout.quiet_max_m, 0.0)]  # fmt: skip
+    for lo, hi, dy in rects:
+        corners = np.array([[lo[0], lo[1]], [hi[0], lo[1]], [hi[0], hi[1]], [lo[0], hi[1]]])
+        cuv, cdepth = project_px(exposure, film, _plate_points_m(obj.points_m, corners, dy).reshape(-1, 3))
+        cuv, cdepth = cuv.reshape(-1, 4, 2), cdepth.reshape(-1, 4)
+        # points every <= 0.5 px along each edge mark their pixel; the 3 x 3 dilation below reaches the sliver
+        n = int(np.clip(np.ceil(2 * np.max(np.abs(np.diff(cuv, axis=1, append=cuv[:, :1])), initial=1.0)), 2, 1 << 15))
+        t = np.linspace(0.0, 1.0, n, endpoint=False)
+        edges = np.concatenate([corners[k][None] * (1 - t[:, None]) + corners[(k + 1) % 4][None] * t[:, None]
+                                for k in range(4)])  # fmt: skip
+        front = (cdepth > 0).all(axis=1)
+        uv, _ = project_px(exposure, film, _plate_points_m(obj.points_m[front], edges, dy).reshape(-1, 3))
+        col = np.floor(uv[:, 0] + 0.5).astype(np.int64)
+        row = np.floor(uv[:, 1] + 0.5).astype(np.int64)
+        keep = (row >= 0) & (row < film.height_px) & (col >= 0) & (col < film.width_px)
+        mask[row[keep], col[keep]] = True
+    from scipy.ndimage import binary_dilation
+
+    return binary_dilation(mask, structure=np.ones((3, 3), dtype=bool))
+
+
 # ---------------------------------------------------------------------------------------------- sensor
 
 
-def sensor_realisation(folder: Path, config: Config, case_index: int, exposure_index: int, k: int) -> np.ndarray:
-    """Sensor-noise realisation k >= 1 of an exposure rendered into `folder`, from its noise-free linear.exr
-    (the sensor model is post-processing, so repetitions need no new render). Seeded from render.seed, the
-    exposure and k; realisation 0 is image.exr itself."""
-    windows = read_windows(folder)
-    # not (case, exposure, k): that is the key of the rendered image's own noise (the second child of
-    # exposure_seed), which made realisation 1 a copy of realisation 0
-    seed = np.random.SeedSequence(config.render.seed, spawn_key=(case_index, exposure_index, 1, k))
+# exposure_seed's children are (case, exposure, 0), the tracing, and (case, exposure, 1), the sensor noise, of the
+# rendered image: realisations take their own branch so that no key is shared
+REALISATION_BRANCH = 2
+
+
+def realisation_seed(config: Config, case_index: int, exposure_index: int, k: int) -> np.random.SeedSequence:
+    """The seed of image-mode realisation k >= 1 of an exposure (split like an exposure's by split_seed)."""
+    return np.random.SeedSequence(config.render.seed, spawn_key=(case_index, exposure_index, REALISATION_BRANCH, k))
+
+
+def realisation_image(
+    folder: Path, config: Config, case_index: int, exposure_index: int, k: int, get_renderer
+) -> tuple[np.ndarray, float]:
+    """Image-mode realisation k >= 1 of an exposure rendered into `folder`: another photograph of the same scene.
+    Returns (image (H, W) float32, seconds tracing); realisation 0 is image.exr itself.
+
+    The disc-rim pixels of the kept noise-free render are traced again with the realisation's own seed and the
+    sensor model is applied with its own noise. Only rim pixels carry sampling noise (a pixel wholly inside or
+    outside a disc is exact at any spp), so this makes the realisations independent renders at the cost of a
+    rim pass; a sensor-only realisation shared the render's noise (repetition correlation 0.05-0.2 on the paper
+    renders, which capped case 16's 50 realisations at the worth of ~5). The scalar_rgb fallback cannot trace
+    a pixel list: there the realisations share the traced image and only the sensor noise is new.
+    get_renderer() gives the Renderer (LazyRenderer)."""
+    tracing, noise = split_seed(realisation_seed(config, case_index, exposure_index, k))
     linear = read_exr(folder / linear_file(folder))
-    return sensor.sensor_image(linear, config.render.sensor, np.random.default_rng(seed), windows)
+    windows = read_windows(folder)
+    seconds = 0.0
+    renderer = get_renderer()
+    if renderer.variant != "scalar_rgb":
+        exposure = case_exposures(config, config.cases[case_index])[exposure_index]
+        seconds = renderer.retrace_rims(linear, exposure, windows or None, tracing_seed(tracing))
+    return sensor.sensor_image(linear, config.render.sensor, np.random.default_rng(noise), windows), seconds
 
 
 # ---------------------------------------------------------------------------------------------- renderer
@@ -534,29 +584,23 @@ class Renderer:
         scene, params = self.aim(exposure, film)
         if self.variant == "scalar_rgb":
             return self._render_scalar(scene, params, film, seed, windows, progress)
-        if windows is None:
-            pixels = None
-        else:
-            mask = np.zeros((film.height_px, film.width_px), dtype=bool)
-            for x0, y0, w, h, _tid in windows:
-                mask[y0 : y0 + h, x0 : x0 + w] = True
-            pixels = np.flatnonzero(mask).astype(np.uint32)
+        pixels = window_pixels(film, windows)
         rc = self.render_config
         image = np.zeros(film.height_px * film.width_px, dtype=np.float32)
         n_pix = image.size if pixels is None else len(pixels)
-        edge = np.zeros(0, dtype=np.uint32)
-        if rc.edge_spp > rc.spp:
-            edge = disc_rim_pixels(self.obj, exposure, film, self.layout)
-            if pixels is not None:
-                edge = edge[np.isin(edge, pixels, assume_unique=True)]
-        # (pixel indices or None = a range, spp, seed): the whole set at spp, then the rim pixels again at
-        # edge_spp with their own seed, replacing the first estimate
-        passes = [(pixels, n_pix, rc.spp, seed)]
-        if len(edge):
-            passes.append((edge, len(edge), rc.edge_spp, seed ^ EDGE_SEED_SALT))
-        total = sum(n * spp for _, n, spp, _ in passes)
+        edge = self._rim_pixels(exposure, film, pixels) if rc.edge_spp > rc.spp else np.zeros(0, dtype=np.uint32)
+        # Three passes, each replacing the last one's estimate of its pixels: every pixel at 1 spp; at spp only
+        # the pixels near a radiance change in that image (a pixel whose 5 x 5 neighbourhood is one radiance
+        # lies inside a flat region and is exact at any spp: the scene's features are >= 3 px across, the
+        # smallest the marker modules at >= 6 px) or near a plate outline (occlusion slivers); the rim pixels
+        # at edge_spp with their own seed. A pixel's
+        # samples depend only on (seed, pixel, spp) and a flat pixel's mean of equal samples is that sample,
+        # so the image is bitwise the one a full pass at spp gives (tested), for ~1/4 of the base samples.
         t_render, done = 0.0, 0
-        for pix, n, spp, pass_seed in passes:
+        total = n_pix * (1 + rc.spp) + len(edge) * rc.edge_spp  # until the second pass's size is known
+
+        def trace(pix: np.ndarray | None, n: int, spp: int, pass_seed: int) -> None:
+            nonlocal t_render, done
             chunk = max(1, CHUNK_SAMPLES // spp)
             for start in range(0, n, chunk):
                 stop = min(start + chunk, n)
@@ -566,8 +610,45 @@ class Renderer:
                 t_render += time.perf_counter() - t0
                 done += (stop - start) * spp
                 if progress is not None:
-                    progress(done / total)
-        return image.reshape(film.height_px, film.width_px), t_render, total
+                    progress(min(done / total, 1.0))
+
+        trace(pixels, n_pix, 1, seed)
+        if rc.spp > 1:
+            varied = near_radiance_change(image.reshape(film.height_px, film.width_px))
+            varied |= plate_outline_pixels(self.obj, exposure, film, self.layout)
+            # a window's edge hides what lies beyond it from the neighbourhood test: its 2-px border is always
+            # traced, so ROI pixels stay bitwise the full frame's
+            for x0, y0, w, h, _tid in windows or []:
+                inner = varied[y0 + 2 : y0 + h - 2, x0 + 2 : x0 + w - 2].copy()
+                varied[y0 : y0 + h, x0 : x0 + w] = True
+                varied[y0 + 2 : y0 + h - 2, x0 + 2 : x0 + w - 2] = inner
+            varied = varied.reshape(-1)
+            varied[edge] = False  # traced again below
+            again = np.flatnonzero(varied).astype(np.uint32)
+            if pixels is not None:
+                again = again[np.isin(again, pixels, assume_unique=True)]
+            total = done + len(again) * rc.spp + len(edge) * rc.edge_spp
+            trace(again, len(again), rc.spp, seed)
+        if len(edge):
+            trace(edge, len(edge), rc.edge_spp, seed ^ EDGE_SEED_SALT)
+        return image.reshape(film.height_px, film.width_px), t_render, done
+
+    def _rim_pixels(self, exposure: Exposure, film: FilmGeometry, pixels: np.ndarray | None) -> np.ndarray:
+        """disc_rim_pixels (n,) uint32 of the exposure, restricted to `pixels` (None: the whole frame)."""
+        edge = disc_rim_pixels(self.obj, exposure, film, self.layout)
+        return edge if pixels is None else edge[np.isin(edge, pixels, assume_unique=True)]
+
+    def retrace_rims(self, linear: np.ndarray, exposure: Exposure, windows, seed: int) -> float:
+        """Trace the disc-rim pixels of `linear` (H, W) float32 again, in place, at the rim pass's spp (the base
+        spp when the rim pass is off) with tracing seed `seed`; windows: ROI windows or None. Returns seconds."""
+        rc = self.render_config
+        film = film_geometry(exposure.camera, exposure.coverage_mm)
+        scene, _ = self.aim(exposure, film)
+        edge = self._rim_pixels(exposure, film, window_pixels(film, windows))
+        t0 = time.perf_counter()
+        spp = max(rc.spp, rc.edge_spp)
+        linear.reshape(-1)[edge] = self.trace_pixels(scene, film, edge, seed ^ EDGE_SEED_SALT, spp)
+        return time.perf_counter() - t0
 
     def trace_pixels(
         self, scene, film: FilmGeometry, pixel_index: np.ndarray, seed: int, spp: int | None = None
@@ -672,7 +753,7 @@ class Renderer:
         roi = rc.roi if roi is None else roi
         film = film_geometry(exposure.camera, exposure.coverage_mm)
         mitsuba_seed, noise_seed = split_seed(seed_seq)
-        seed = int(mitsuba_seed.generate_state(1, dtype=np.uint32)[0] >> 1)  # < 2^31, leaves room for windows
+        seed = tracing_seed(mitsuba_seed)
         windows = roi_windows(self.obj, exposure, film, self.layout, rc.roi_margin_px) if roi else None
         linear, seconds, samples = self.render_linear(exposure, film, seed, windows, progress)
         image = linear
@@ -693,6 +774,29 @@ def split_seed(seed_seq: np.random.SeedSequence) -> tuple[np.random.SeedSequence
     sensor re-applied to a kept linear render, which must draw the same noise."""
     tracing, noise = seed_seq.spawn(2)
     return tracing, noise
+
+
+def tracing_seed(seed_seq: np.random.SeedSequence) -> int:
+    """The integer seed trace_pixels hashes: < 2^31, which leaves room for the scalar path's window offsets."""
+    return int(seed_seq.generate_state(1, dtype=np.uint32)[0] >> 1)
+
+
+def near_radiance_change(image: np.ndarray, reach_px: int = 2) -> np.ndarray:
+    """(H, W) bool: pixels within `reach_px` (Chebyshev) of a pixel of another value in `image` (H, W)."""
+    from scipy.ndimage import maximum_filter, minimum_filter
+
+    size = 2 * reach_px + 1
+    return maximum_filter(image, size=size, mode="nearest") != minimum_filter(image, size=size, mode="nearest")
+
+
+def window_pixels(film: FilmGeometry, windows) -> np.ndarray | None:
+    """Sorted flat pixel indices (n,) uint32 covered by ROI windows (x0, y0, w, h, target_id); None for None."""
+    if windows is None:
+        return None
+    mask = np.zeros((film.height_px, film.width_px), dtype=bool)
+    for x0, y0, w, h, _tid in windows:
+        mask[y0 : y0 + h, x0 : x0 + w] = True
+    return np.flatnonzero(mask).astype(np.uint32)
 
 
 def exposure_name(exposure_index: int) -> str:

@@ -74,14 +74,13 @@ def _variant(requested: str) -> str:
     return choose_variant(requested).variant
 
 
-def _stage_render(config: Config, ci: int, folder: Path) -> None:
+def _stage_render(config: Config, ci: int, folder: Path, get_renderer) -> None:
     """Both exposures of a case; renders whose content hash matches are reused, and a render whose traced image
-    is current but whose sensor changed only gets the new sensor."""
+    is current but whose sensor changed only gets the new sensor. get_renderer: a render.LazyRenderer."""
     from . import render
     from .geometry import case_exposures
 
     variant = _variant(config.render.variant)
-    get_renderer = render.LazyRenderer(config)
     for ei, exposure in enumerate(case_exposures(config, config.cases[ci])):
         render.update_exposure(folder / render.exposure_name(ei), config, ci, ei, exposure, variant,
                                config.render.roi, get_renderer)  # fmt: skip
@@ -167,19 +166,21 @@ def _detector_hash() -> str:
     return hashlib.sha256(b"".join((here / n).read_bytes() for n in ("detect.py", "targets.py"))).hexdigest()
 
 
-def _stage_detect(config: Config, ci: int, folder: Path) -> list:
-    """Detections of every repetition: repetition 0 on the rendered image.exr, the others on new sensor-noise
-    realisations of the same noise-free render (the sensor model is post-processing, so no re-render is needed).
-    Returns the observations (ids, film) per repetition; tables are cached as detections[_repK].csv."""
+def _stage_detect(config: Config, ci: int, folder: Path, get_renderer) -> tuple[list, float]:
+    """Detections of every repetition: repetition 0 on the rendered image.exr, the others on realisations
+    (render.realisation_image: the rim pixels traced again and new sensor noise). Returns the observations
+    (ids, film) per repetition and the seconds spent tracing realisations; tables are cached as
+    detections[_repK].csv. get_renderer: a render.LazyRenderer, made only when a realisation is detected."""
     from . import detect, render, runfolder
     from .geometry import build_test_object
 
     obj = build_test_object(config.test_object)
     names = [render.exposure_name(ei) for ei in range(2)]
     detector = None
+    tracing_s = 0.0
 
     def table(name: str, rep: int) -> dict[str, np.ndarray]:
-        nonlocal detector
+        nonlocal detector, tracing_s
         exp = folder / name
         path = exp / ("detections.csv" if rep == 0 else f"detections_rep{rep}.csv")
         stamp = {"render": json.loads((exp / "render.json").read_text(encoding="utf-8"))["hash"],
@@ -191,7 +192,8 @@ def _stage_detect(config: Config, ci: int, folder: Path) -> list:
         if rep == 0:
             image = render.read_exr(exp / "image.exr")
         else:
-            image = render.sensor_realisation(exp, config, ci, names.index(name), rep)
+            image, seconds = render.realisation_image(exp, config, ci, names.index(name), rep, get_renderer)
+            tracing_s += seconds
         result, rows, seconds = detector.detect(image)
         detect.write_table(path, rows, detect.DETECTION_COLUMNS)
         if rep == 0:
@@ -211,11 +213,12 @@ def _stage_detect(config: Config, ci: int, folder: Path) -> list:
     obs = [observations([table(n, 0) for n in names])]
     reps = 1 if config.render.sensor.is_identity else _image_repetitions(config, ci, obs[0], obj)
     obs.extend(observations([table(n, k) for n in names]) for k in range(1, reps))
-    return obs
+    return obs, tracing_s
 
 
 def run_case(config_path: str, case_index: int, run_dir: str, workers: int = 1) -> CaseOutcome:
     """Every stage of one case. Arguments are plain paths and numbers so that any executor can ship them."""
+    from . import render
     from .geometry import build_test_object
     from .predict import case_seed, predict_case
 
@@ -229,16 +232,19 @@ def run_case(config_path: str, case_index: int, run_dir: str, workers: int = 1) 
         obj = build_test_object(config.test_object)
         outcome.prediction = predict_case(config, case, obj, case_seed(config, case_index), workers)
         _stamp(folder, "predict", {"seconds": time.perf_counter() - t0})
+        get_renderer = render.LazyRenderer(config)  # one scene build for the renders and the realisations
         for stage in ("render", "detect", "compare"):
             t0 = time.perf_counter()
+            extra = {}
             if stage == "render":
-                _stage_render(config, case_index, folder)
+                _stage_render(config, case_index, folder, get_renderer)
             elif stage == "detect":
-                obs = _stage_detect(config, case_index, folder)
+                obs, tracing_s = _stage_detect(config, case_index, folder, get_renderer)
+                extra = {"realisation_tracing_seconds": tracing_s}
             else:
                 _stage_compare(config, case_index, folder, obj, obs, outcome, workers)
             outcome.seconds[stage] = time.perf_counter() - t0
-            _stamp(folder, stage, {"seconds": outcome.seconds[stage]})
+            _stamp(folder, stage, {"seconds": outcome.seconds[stage], **extra})
         outcome.ok = True
         (folder / "error.txt").unlink(missing_ok=True)  # from an earlier, failed attempt
     except Exception as exc:  # a failing case is reported; the others go on

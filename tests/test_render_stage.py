@@ -172,6 +172,61 @@ def test_sensor_change_reapplies_the_sensor_without_tracing(tmp_path):
     assert len(made) == 2
 
 
+@pytest.mark.parametrize("planes", [(0.0,), (0.0, 0.5, 1.0)])
+def test_adaptive_base_pass_is_bitwise_a_full_pass_at_spp(planes):
+    """render_linear traces every pixel at 1 spp and only the pixels near a radiance change or a plate outline at
+    spp: the image must be bitwise the one a full pass at spp (then the rim pass) gives, with fewer samples.
+    Tilted camera; three planes so that near plates occlude far ones (the slivers that need the outlines)."""
+    cfg = tiny_config(spp=4, planes=planes, x=(0, 3, 1), rotation_deg=(0.3, 0.4, 5.0), station_xz=(1.3, 0.7),
+                      render={"edge_spp": 64})  # fmt: skip
+    renderer = R.Renderer(cfg)
+    if renderer.variant == "scalar_rgb":
+        pytest.skip("the scalar fallback renders through mi.render")
+    exposure = case_exposures(cfg, cfg.cases[0])[0]
+    film = R.film_geometry(exposure.camera, exposure.coverage_mm)
+    image, _, samples = renderer.render_linear(exposure, film, 99)
+    scene, _ = renderer.aim(exposure, film)
+    every = np.arange(film.width_px * film.height_px, dtype=np.uint32)
+    full = renderer.trace_pixels(scene, film, every, 99, 4)
+    rim = renderer._rim_pixels(exposure, film, None)
+    full[rim] = renderer.trace_pixels(scene, film, rim, 99 ^ R.EDGE_SEED_SALT, 64)
+    # a scene in view: ~4 % of the pixels lit, ~500-800 rim pixels (three planes: one occlusion sliver that only
+    # the plate outlines catch, measured)
+    assert (full > 0).mean() > 0.02 and rim.size > 300
+    assert np.array_equal(image.reshape(-1), full)
+    assert samples < 0.6 * (4 * every.size + 60 * rim.size)
+
+
+def test_realisations_trace_the_rim_pixels_again_and_nothing_else(tmp_path):
+    """An image-mode realisation is another photograph: the rim pixels (the only ones with sampling noise) are
+    traced with the realisation's own seed, every other pixel is the render's, and the same k gives the same
+    image. Noise-free sensor, so the traced values are seen as they are."""
+    cfg = tiny_config(spp=4, render={"edge_spp": 64})
+    exposure = case_exposures(cfg, cfg.cases[0])[0]
+    folder = tmp_path / "station1"
+    get = R.LazyRenderer(cfg)
+    renderer = get()
+    assert R.update_exposure(folder, cfg, 0, 0, exposure, renderer.variant, False, get) == "rendered"
+    rendered = R.read_exr(folder / "image.exr").reshape(-1)
+    film = R.film_geometry(exposure.camera, exposure.coverage_mm)
+    rim = np.zeros(rendered.size, dtype=bool)
+    rim[R.disc_rim_pixels(renderer.obj, exposure, film, renderer.layout)] = True
+    one, seconds = R.realisation_image(folder, cfg, 0, 0, 1, get)
+    again, _ = R.realisation_image(folder, cfg, 0, 0, 1, get)
+    two, _ = R.realisation_image(folder, cfg, 0, 0, 2, get)
+    one, two = one.reshape(-1), two.reshape(-1)
+    assert seconds > 0 and np.array_equal(one, again.reshape(-1))
+    assert np.array_equal(one[~rim], rendered[~rim]) and np.array_equal(two[~rim], rendered[~rim])
+    # a rim pixel's 64-sample estimate of its covered fraction moves by a sample or two between seeds (about
+    # half of them change at all: measured 54 %, 3 / 64 at most; a realisation that shared the render, 0 %)
+    for other in (rendered, two):
+        diff = one[rim] - other[rim]
+        assert (diff != 0).mean() > 0.3
+        assert np.abs(diff).max() <= 8 / 64
+        # unbiased: the differences cancel over the ~500 rim pixels (sum within 5 of its standard errors)
+        assert abs(diff.sum()) < 5 * np.sqrt(np.sum(diff**2))
+
+
 def test_config_errors_say_what_and_how_to_fix():
     with pytest.raises(ConfigError, match="power of two"):
         tiny_config(spp=6)
