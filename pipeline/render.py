@@ -612,16 +612,19 @@ class Renderer:
                 if progress is not None:
                     progress(min(done / total, 1.0))
 
+        # ROI: the 1-spp pass also covers a 2-px ring around each window, so that the neighbourhood test sees
+        # what a full frame would and ROI pixels stay bitwise the full frame's; the ring is cleared after it
+        ring = None
+        if pixels is not None and rc.spp > 1:
+            grown = [(max(x0 - 2, 0), max(y0 - 2, 0), min(x0 + w + 2, film.width_px) - max(x0 - 2, 0),
+                      min(y0 + h + 2, film.height_px) - max(y0 - 2, 0), t) for x0, y0, w, h, t in windows]  # fmt: skip
+            wide = window_pixels(film, grown)
+            ring = wide[~np.isin(wide, pixels, assume_unique=True)]
+            trace(ring, len(ring), 1, seed)
         trace(pixels, n_pix, 1, seed)
         if rc.spp > 1:
             varied = near_radiance_change(image.reshape(film.height_px, film.width_px))
             varied |= plate_outline_pixels(self.obj, exposure, film, self.layout)
-            # a window's edge hides what lies beyond it from the neighbourhood test: its 2-px border is always
-            # traced, so ROI pixels stay bitwise the full frame's
-            for x0, y0, w, h, _tid in windows or []:
-                inner = varied[y0 + 2 : y0 + h - 2, x0 + 2 : x0 + w - 2].copy()
-                varied[y0 : y0 + h, x0 : x0 + w] = True
-                varied[y0 + 2 : y0 + h - 2, x0 + 2 : x0 + w - 2] = inner
             varied = varied.reshape(-1)
             varied[edge] = False  # traced again below
             again = np.flatnonzero(varied).astype(np.uint32)
@@ -629,6 +632,8 @@ class Renderer:
                 again = again[np.isin(again, pixels, assume_unique=True)]
             total = done + len(again) * rc.spp + len(edge) * rc.edge_spp
             trace(again, len(again), rc.spp, seed)
+            if ring is not None:
+                image[ring] = 0.0
         if len(edge):
             trace(edge, len(edge), rc.edge_spp, seed ^ EDGE_SEED_SALT)
         return image.reshape(film.height_px, film.width_px), t_render, done
