@@ -204,11 +204,23 @@ def _disc_rim_m(layout: PlateLayout, n: int = 64) -> np.ndarray:
     return layout.disc_radius_m * np.column_stack([np.cos(t), np.sin(t)])
 
 
+def _rect_ab(lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """(4, 2) corners of the plate-frame rectangle [lo, hi] (2,), counter-clockwise from lo."""
+    return np.array([[lo[0], lo[1]], [hi[0], lo[1]], [hi[0], hi[1]], [lo[0], hi[1]]])
+
+
 def _footprint_ab_m(layout: PlateLayout) -> np.ndarray:
     """(K, 2) plate-frame points (a along X, b along Z) that must be in the image for a target to count."""
-    lo, hi = layout.quiet_min_m, layout.quiet_max_m
-    marker = np.array([[lo[0], lo[1]], [hi[0], lo[1]], [hi[0], hi[1]], [lo[0], hi[1]]])
-    return np.vstack([_disc_rim_m(layout), marker])
+    return np.vstack([_disc_rim_m(layout), _rect_ab(layout.quiet_min_m, layout.quiet_max_m)])
+
+
+def _pixel_of(uv: np.ndarray, film: FilmGeometry) -> tuple[np.ndarray, np.ndarray]:
+    """(row, col) int64 of the Mitsuba pixels holding OpenCV points uv (N, 2), those inside the frame only
+    (OpenCV u = Mitsuba - 0.5: the pixel holding u is floor(u + 0.5))."""
+    col = np.floor(uv[:, 0] + 0.5).astype(np.int64)
+    row = np.floor(uv[:, 1] + 0.5).astype(np.int64)
+    keep = (row >= 0) & (row < film.height_px) & (col >= 0) & (col < film.width_px)
+    return row[keep], col[keep]
 
 
 def _plate_points_m(points_m: np.ndarray, ab_m: np.ndarray, dy_m: float = 0.0) -> np.ndarray:
@@ -274,9 +286,7 @@ def roi_windows(
     """Film crop windows (x0, y0, width, height, target_id) in Mitsuba pixel indices, one per target whose
     plate reaches into the image; each covers the whole backing plate plus `margin_px`, clipped to the image.
     Overlapping windows are rendered as they are (the later one overwrites identical geometry)."""
-    lo, hi = layout.plate_min_m, layout.plate_max_m
-    corners = np.array([[lo[0], lo[1]], [hi[0], lo[1]], [hi[0], hi[1]], [lo[0], hi[1]]])
-    pts = _plate_points_m(obj.points_m, corners, dy_m=0.0)
+    pts = _plate_points_m(obj.points_m, _rect_ab(layout.plate_min_m, layout.plate_max_m), dy_m=0.0)
     uv, depth = project_px(exposure, film, pts.reshape(-1, 3))
     uv = uv.reshape(len(obj.points_m), 4, 2)
     depth = depth.reshape(len(obj.points_m), 4)
@@ -317,12 +327,8 @@ def disc_rim_pixels(
         radius_px = 0.5 * float(np.max(hi - lo))
         n = int(min(max(64, math.ceil(2 * math.pi * radius_px / spacing_px)), 1 << 17))
         rim = _plate_points_m(obj.points_m[k : k + 1], _disc_rim_m(layout, n))[0]
-        uv, _ = project_px(exposure, film, rim)
-        # OpenCV u = Mitsuba - 0.5: the Mitsuba pixel holding OpenCV point u is floor(u + 0.5)
-        col = np.floor(uv[:, 0] + 0.5).astype(np.int64)
-        row = np.floor(uv[:, 1] + 0.5).astype(np.int64)
-        keep = (row >= 0) & (row < film.height_px) & (col >= 0) & (col < film.width_px)
-        marks.append(np.unique(row[keep] * film.width_px + col[keep]))
+        row, col = _pixel_of(project_px(exposure, film, rim)[0], film)
+        marks.append(np.unique(row * film.width_px + col))
     if not marks:
         return np.zeros(0, dtype=np.uint32)
     return np.unique(np.concatenate(marks)).astype(np.uint32)
@@ -337,7 +343,7 @@ def plate_outline_pixels(obj: TestObject, exposure: Exposure, film: FilmGeometry
     rects = [(layout.plate_min_m, layout.plate_max_m, -layout.backing_offset_m),
              (layout.quiet_min_m, layout.quiet_max_m, 0.0)]  # fmt: skip
     for lo, hi, dy in rects:
-        corners = np.array([[lo[0], lo[1]], [hi[0], lo[1]], [hi[0], hi[1]], [lo[0], hi[1]]])
+        corners = _rect_ab(lo, hi)
         cuv, cdepth = project_px(exposure, film, _plate_points_m(obj.points_m, corners, dy).reshape(-1, 3))
         cuv, cdepth = cuv.reshape(-1, 4, 2), cdepth.reshape(-1, 4)
         # points every <= 0.5 px along each edge mark their pixel; the 3 x 3 dilation below reaches the sliver
@@ -347,10 +353,7 @@ def plate_outline_pixels(obj: TestObject, exposure: Exposure, film: FilmGeometry
                                 for k in range(4)])  # fmt: skip
         front = (cdepth > 0).all(axis=1)
         uv, _ = project_px(exposure, film, _plate_points_m(obj.points_m[front], edges, dy).reshape(-1, 3))
-        col = np.floor(uv[:, 0] + 0.5).astype(np.int64)
-        row = np.floor(uv[:, 1] + 0.5).astype(np.int64)
-        keep = (row >= 0) & (row < film.height_px) & (col >= 0) & (col < film.width_px)
-        mask[row[keep], col[keep]] = True
+        mask[_pixel_of(uv, film)] = True
     from scipy.ndimage import binary_dilation
 
     return binary_dilation(mask, structure=np.ones((3, 3), dtype=bool))
@@ -454,10 +457,7 @@ class Renderer:
     def _quads(self, ab_min: np.ndarray, ab_max: np.ndarray, dy_m: float) -> tuple[np.ndarray, np.ndarray]:
         """World vertices (4N, 3) and faces (2N, 3) of one rectangle per target, facing the stations (+Y)."""
         p = self.obj.points_m
-        corners = np.array(
-            [[ab_min[0], ab_min[1]], [ab_max[0], ab_min[1]], [ab_max[0], ab_max[1]], [ab_min[0], ab_max[1]]]
-        )
-        v_obj = _plate_points_m(p, corners, dy_m).reshape(-1, 3)
+        v_obj = _plate_points_m(p, _rect_ab(ab_min, ab_max), dy_m).reshape(-1, 3)
         v_world = world_mm_from_object_m(v_obj)
         base = 4 * np.arange(len(p))[:, None]
         # (v1 - v0) x (v2 - v0) points along -y world = +Y object: front faces (which emit) face the stations
