@@ -21,9 +21,10 @@ import numpy as np
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 
-from pipeline import compare, run  # noqa: E402
+from pipeline.compare import modes  # noqa: E402
 from pipeline.config import load_config  # noqa: E402
-from pipeline.geometry import build_test_object  # noqa: E402
+from pipeline.stages import case as run  # noqa: E402
+from pipeline.testfield.grid import build_test_object  # noqa: E402
 
 
 def main() -> None:
@@ -49,12 +50,12 @@ def main() -> None:
         folder = run.case_dir(Path(args.run_dir), config, ci)
         tables = [run._read_table(folder / f"station{k}" / "detections.csv") for k in (1, 2)]
         base = run.observations(tables)
-        image = compare.evaluate(config, ci, obj, [base], "image", None)
+        image = modes.evaluate(config, ci, obj, [base], "image", None)
         sigma = float(np.hypot(sigma_c, image.sigma_image_um * 1e-3))
 
         def draw(seed_seq, base=base, ci=ci, sigma=sigma):
-            obs = compare.comparator_observations(base, sigma_c, cc.comparator_repetitions, seed_seq)
-            return compare.evaluate(config, ci, obj, obs, "comparator", sigma).verdict
+            obs = modes.comparator_observations(base, sigma_c, cc.comparator_repetitions, seed_seq)
+            return modes.evaluate(config, ci, obj, obs, "comparator", sigma).verdict
 
         own = draw(np.random.SeedSequence(cc.seed, spawn_key=(ci,)))  # the run's own draw
         verdicts = [draw(np.random.SeedSequence(10_000 + s, spawn_key=(ci,))) for s in range(args.seeds)]

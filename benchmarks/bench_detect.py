@@ -2,7 +2,7 @@
 
     python benchmarks/bench_detect.py [--run RUN_DIR --config CONFIG] [--seeds 4] [--quick]
 
-Part 1 (always, analytic images from pipeline/synthetic.py, known centres): for target radii spanning the
+Part 1 (always, analytic images from pipeline/imaging/synthetic.py, known centres): for target radii spanning the
 paper config (22 px at 45 m with the P-31 to ~100 px), noise-free |mean| and RMS error per axis (done-when:
 <= 0.01 and <= 0.02 px), and with sensor noise the RMS error over the Cramér–Rao bound (done-when: <= 1.5).
 The noise is the config's render.sensor when it has noise, else a stand-in sensor (20,000 e- for white of a
@@ -34,13 +34,28 @@ import numpy as np
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 
-from pipeline import detect, synthetic  # noqa: E402
+from pipeline.camera.model import CameraModel  # noqa: E402
 from pipeline.config import SensorConfig, TestObjectConfig, load_config  # noqa: E402
-from pipeline.sensor import apply_sensor, noise_model  # noqa: E402
-from pipeline.targets import plate_layout  # noqa: E402
+from pipeline.detect import bound  # noqa: E402
+from pipeline.detect.detector import detect_image  # noqa: E402
+from pipeline.detect.precision import evaluate  # noqa: E402
+from pipeline.detect.table import read_truth  # noqa: E402
+from pipeline.imaging import synthetic  # noqa: E402
+from pipeline.imaging.sensor import apply_sensor, noise_model  # noqa: E402
+from pipeline.testfield.plates import plate_layout  # noqa: E402
 
 C_PX = 10_000.0
+PITCH_MM = 0.01
 STAND_IN = {"blur_sigma_px": 0.7, "white_e": 20_000.0, "full_well_e": 30_000.0, "read_noise_e": 10.0, "bits": 12}
+
+
+def camera_of(c_px: float, cx_px: float, cy_px: float, shape: tuple[int, int]) -> CameraModel:
+    """A distortion-free camera with principal distance c_px and principal point (cx_px, cy_px), OpenCV pixels,
+    for images of `shape` (H, W) (10 um pixels: only the pixel values matter to the detector)."""
+    h, w = shape
+    pp_mm = ((cx_px - (w - 1) / 2) * PITCH_MM, ((h - 1) / 2 - cy_px) * PITCH_MM)
+    return CameraModel(principal_distance_mm=c_px * PITCH_MM, pixel_pitch_mm=PITCH_MM, width_px=w, height_px=h,
+                       principal_point_mm=pp_mm)  # fmt: skip
 
 
 def grid(layout, radius_px, seed, blur, noise_fn, n=16):
@@ -49,7 +64,7 @@ def grid(layout, radius_px, seed, blur, noise_fn, n=16):
     image = synthetic.synthetic_image(shape, layout, plates, blur_sigma_px=blur).astype(np.float64)
     if noise_fn is not None:
         image = noise_fn(image, rng)
-    return image.astype(np.float32), plates, detect.Intrinsics(C_PX, shape[1] / 2, shape[0] / 2)
+    return image.astype(np.float32), plates, camera_of(C_PX, shape[1] / 2, shape[0] / 2, shape)
 
 
 def errors(res, plates):
@@ -79,7 +94,7 @@ def main() -> None:
     config = load_config(args.config)
     layout = plate_layout(config.test_object if config else TestObjectConfig())
     sensor_cfg = getattr(getattr(config, "render", None), "sensor", None)
-    blur, variance = detect.noise_model(config)
+    blur, variance = bound.noise_model(config)
     if variance is None:
         sensor_cfg = SensorConfig(**STAND_IN)
         blur, variance = noise_model(sensor_cfg)
@@ -102,7 +117,7 @@ def main() -> None:
             noise_free_figures(args, config, layout)
 
 
-def image_scale_error(res, truth, film) -> tuple[float, float]:
+def image_scale_error(res, truth, camera) -> tuple[float, float]:
     """Relative scale error of the image (u, v) against truth: the slope of detected - true on the distance
     from the principal point (a float32 camera model showed as -1.2e-7)."""
     tuv = {int(t): (u, v) for t, u, v in zip(truth["target_id"], truth["u_px"], truth["v_px"])}
@@ -111,7 +126,7 @@ def image_scale_error(res, truth, film) -> tuple[float, float]:
     if len(d) < 3:
         return float("nan"), float("nan")
     out = []
-    for k, c in ((0, film.cx_px), (1, film.cy_px)):
+    for k, c in ((0, camera.cx_px), (1, camera.cy_px)):
         a = np.column_stack([np.ones(len(d)), d[:, 2 + k] - c])
         out.append(float(np.linalg.lstsq(a, d[:, k] - d[:, 2 + k], rcond=None)[0][1]))
     return out[0], out[1]
@@ -119,21 +134,20 @@ def image_scale_error(res, truth, film) -> tuple[float, float]:
 
 def _noise_free_one(config_path: str, case_name: str, folder: str) -> dict:
     """detect_image on one exposure's linear.exr against its truth (a separate process per exposure)."""
-    from pipeline.geometry import build_test_object
-    from pipeline.render import film_geometry, read_exr
+    from pipeline.camera.exposure import case_exposures
+    from pipeline.imaging.exr import read_exr
+    from pipeline.testfield.grid import build_test_object
 
     config = load_config(config_path)
     case = next(c for c in config.cases if c.name == case_name)
     layout = plate_layout(config.test_object)
-    camera = config.camera(case.camera)
-    film = film_geometry(camera, case.coverage_mm)
+    camera = case_exposures(config, case)[0].camera
     n_targets = len(build_test_object(config.test_object).target_id)
     folder = Path(folder)
-    res = detect.detect_image(read_exr(folder / "linear.exr"), layout, n_targets,
-                              intrinsics=detect.Intrinsics.of(camera, film))  # fmt: skip
-    truth = detect.read_truth(folder / "truth.csv")
-    e = detect.evaluate(res, truth, film.pitch_mm * 1e3)
-    e["scale"] = image_scale_error(res, truth, film)
+    res = detect_image(read_exr(folder / "linear.exr"), layout, n_targets, camera=camera)
+    truth = read_truth(folder / "truth.csv")
+    e = evaluate(res, truth, camera.pixel_pitch_mm * 1e3)
+    e["scale"] = image_scale_error(res, truth, camera)
     e["name"] = f"{case_name}/{folder.name[-1]}"
     return e
 
@@ -180,7 +194,7 @@ def noise_free_figures(args, config, layout) -> None:
 def analytic(layout, args, blur, variance, noise_fn, source) -> None:
     radii = (22.0, 60.0) if args.quick else (22.0, 40.0, 60.0, 100.0)
     seeds = 2 if args.quick else args.seeds
-    print(f"# Analytic images (synthetic.py, pixel-area integrated), {seeds} x 16 targets per line; {source}")
+    print(f"# Analytic images (imaging/synthetic.py, pixel-area integrated), {seeds} x 16 targets per line; {source}")
     print(
         "radius_px | noise-free mean u, v px | RMS u, v px || noisy RMS u, v px | CRLB px | RMS/CRLB | "
         "fit sigma px | MP/s"
@@ -189,18 +203,18 @@ def analytic(layout, args, blur, variance, noise_fn, source) -> None:
     for rho in radii:
         e0, e1, sig = [], [], []
         for seed in range(seeds):
-            img, plates, intr = grid(layout, rho, seed, blur, None)
+            img, plates, cam = grid(layout, rho, seed, blur, None)
             t = time.perf_counter()
-            res = detect.detect_image(img, layout, 1000, intrinsics=intr)
+            res = detect_image(img, layout, 1000, camera=cam)
             secs += time.perf_counter() - t
             mpix += img.size / 1e6
             e0.append(errors(res, plates))
-            img, plates, intr = grid(layout, rho, 100 + seed, blur, noise_fn)
-            res = detect.detect_image(img, layout, 1000, intrinsics=intr)
+            img, plates, cam = grid(layout, rho, 100 + seed, blur, noise_fn)
+            res = detect_image(img, layout, 1000, camera=cam)
             e1.append(errors(res, plates))
             sig += [math.sqrt(np.trace(d.cov_px2) / 2) for d in res.detections]
         e0, e1 = np.concatenate(e0), np.concatenate(e1)
-        crlb = detect.crlb_disc_px(rho, 0.0, 1.0, blur, variance)
+        crlb = bound.crlb_disc_px(rho, 0.0, 1.0, blur, variance)
         rms1 = np.sqrt((e1**2).mean(axis=0))
         print(
             f"{rho:9.0f} | {e0[:, 0].mean():+.4f}, {e0[:, 1].mean():+.4f} | {np.sqrt((e0[:, 0] ** 2).mean()):.4f}, "
@@ -211,8 +225,8 @@ def analytic(layout, args, blur, variance, noise_fn, source) -> None:
     var1 = lambda mu: np.full_like(np.asarray(mu, float), 0.02**2)  # noqa: E731
     print("\n# Cramér–Rao bound, closed form vs numeric from the rendering model (sigma_n 0.02, contrast 1)")
     for rho, b in ((22.0, 0.0), (22.0, 0.7), (60.0, 0.7), (40.0, 1.5)):
-        cf = detect.crlb_closed_form_px(rho, 1.0, 0.02, b)
-        nu = detect.crlb_numeric_px(layout, rho, b, var1)
+        cf = bound.crlb_closed_form_px(rho, 1.0, 0.02, b)
+        nu = bound.crlb_numeric_px(layout, rho, b, var1)
         print(f"radius {rho:.0f} px, blur {b} px: closed {cf:.5f}, numeric {nu:.5f} px ({100 * (cf / nu - 1):+.1f} %)")
 
     print("\n# Eccentricity of a tilted plate (radius 150 px, c 3000 px, blur 0.7), error |detected - true| px")
@@ -221,10 +235,10 @@ def analytic(layout, args, blur, variance, noise_fn, source) -> None:
         ctr = (245.3, 255.37)
         plate = synthetic.PlateInstance(7, synthetic.tilted(ctr, 150 / layout.disc_radius_m, 3000.0, tilt, "vertical"))
         img = synthetic.synthetic_image(shape, layout, [plate], blur_sigma_px=0.7)
-        intr = detect.Intrinsics(3000.0, *ctr)
+        cam = camera_of(3000.0, *ctr, shape)
         out = []
         for mode in ("none", "homography", "pose"):
-            d = detect.detect_image(img, layout, 600, intrinsics=intr, eccentricity=mode).detections[0]
+            d = detect_image(img, layout, 600, camera=cam, eccentricity=mode).detections[0]
             out.append(f"{mode} {math.hypot(d.u_px - plate.centre_px[0], d.v_px - plate.centre_px[1]):.4f}")
         print(f"tilt {tilt:4.0f} deg: " + ", ".join(out))
     print(f"\nthroughput on analytic images: {mpix / secs:.1f} MP/s (detect_image, noise-free images)")
@@ -234,8 +248,10 @@ def run_figures(args) -> None:
     run = Path(args.run)
     wall = float("nan")
     if not args.summary_only:
+        from pipeline.stages import detect as detect_stage
+
         t = time.perf_counter()
-        detect.main(args.config, run, show_progress=True)
+        detect_stage.main(load_config(args.config), run, show_progress=True)
         wall = time.perf_counter() - t
     if not (run / "detect_summary.csv").is_file():
         print(f"\n# {run}: no detect_summary.csv yet (the run writes it when every case is done)")
@@ -271,8 +287,9 @@ def run_figures(args) -> None:
 
 
 def paper_exposures(config, layout, selection, blur, variance, noise_fn) -> None:
-    from pipeline import render
-    from pipeline.geometry import build_test_object, case_exposures
+    from pipeline.camera.exposure import case_exposures
+    from pipeline.imaging.render.truth import truth_table
+    from pipeline.testfield.grid import build_test_object
 
     obj = build_test_object(config.test_object)
     if selection == "all":
@@ -290,23 +307,21 @@ def paper_exposures(config, layout, selection, blur, variance, noise_fn) -> None
     for ci, ei in todo:
         case = config.cases[ci]
         exposure = case_exposures(config, case)[ei]
-        camera = config.camera(case.camera)
-        film = render.film_geometry(camera, case.coverage_mm)
-        truth = render.truth_table(obj, exposure, film, layout)
-        plates = [p for p in synthetic.exposure_plates(exposure, film, obj.points_m)
+        film = exposure.camera
+        truth = truth_table(obj, exposure, layout)
+        plates = [p for p in synthetic.exposure_plates(exposure, obj.points_m)
                   if -400 < p.centre_px[0] < film.width_px + 600
                   and -400 < p.centre_px[1] < film.height_px + 400]  # fmt: skip
         clean = synthetic.synthetic_image((film.height_px, film.width_px), layout, plates, blur_sigma_px=blur, fine=16)
-        intr = detect.Intrinsics(camera.principal_distance_mm / film.pitch_mm, film.cx_px, film.cy_px)
-        crlb = lambda r: detect.crlb_disc_px(r, 0.0, 1.0, blur, variance)  # noqa: E731
+        crlb = lambda r: bound.crlb_disc_px(r, 0.0, 1.0, blur, variance)  # noqa: E731
         out = []
         for k, image in enumerate((clean, None)):
             if image is None:
                 image = noise_fn(clean.astype(np.float64), np.random.default_rng(ci * 2 + ei)).astype(np.float32)
             t = time.perf_counter()
-            res = detect.detect_image(image, layout, len(obj.target_id), intrinsics=intr)
+            res = detect_image(image, layout, len(obj.target_id), camera=film)
             sec = time.perf_counter() - t
-            out.append((detect.evaluate(res, truth, film.pitch_mm * 1e3, crlb if k else None), image.size / 1e6 / sec))
+            out.append((evaluate(res, truth, film.pixel_pitch_mm * 1e3, crlb if k else None), image.size / 1e6 / sec))
         (e0, _), (e1, mps) = out
         for j, e in enumerate((e0, e1)):
             totals[3 * j : 3 * j + 3] += [e["n_found"], e["n_visible"], e["n_misidentified"] + e["n_false"]]

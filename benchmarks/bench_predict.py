@@ -23,7 +23,7 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 
-from pipeline import predict  # noqa: E402
+from pipeline.accuracy import prediction as predict  # noqa: E402
 from pipeline.config import load_config, parse_config  # noqa: E402
 
 

@@ -36,19 +36,22 @@ def _child(mode: str, case_index: int = 0) -> dict:
 
 
 def _run_child(mode: str, case_index: int) -> None:
-    from pipeline import render as R
+    from pipeline.camera.exposure import case_exposures
     from pipeline.config import load_config
-    from pipeline.geometry import case_exposures
+    from pipeline.imaging.exr import write_exr, write_png
+    from pipeline.imaging.render.renderer import Renderer
+    from pipeline.imaging.render.seeds import exposure_seed
+    from pipeline.imaging.render.truth import roi_windows
 
     cfg = load_config(REPO / "configs" / "paper_table1.yaml")
-    renderer = R.Renderer(cfg)
+    renderer = Renderer(cfg)
     exposure = case_exposures(cfg, cfg.cases[case_index])[0]
-    film = R.film_geometry(exposure.camera, exposure.coverage_mm)
-    seed = R.exposure_seed(cfg, case_index, 0)
+    film = exposure.camera
+    seed = exposure_seed(cfg, case_index, 0)
     result: dict = {"variant": renderer.variant, "width_px": film.width_px, "height_px": film.height_px,
                     "spp": cfg.render.spp}  # fmt: skip
     if mode == "bare":
-        scene, _ = renderer.aim(exposure, film)
+        scene, _ = renderer.aim(exposure)
         mi = renderer.mi
         np.array(mi.render(scene, seed=0, spp=cfg.render.spp))  # compile once, like the stage's warm-up
         t0 = time.perf_counter()
@@ -58,13 +61,13 @@ def _run_child(mode: str, case_index: int) -> None:
         del img
     elif mode == "bare_windows":
         # plain Mitsuba ROI: one mi.render per film crop window (each new crop size compiles a new kernel)
-        scene, params = renderer.aim(exposure, film)
-        windows = R.roi_windows(renderer.obj, exposure, film, renderer.layout, cfg.render.roi_margin_px)
+        scene, params = renderer.aim(exposure)
+        windows = roi_windows(renderer.obj, exposure, renderer.layout, cfg.render.roi_margin_px)
         sample = windows[:: max(1, len(windows) // 20)][:20]
         t0 = time.perf_counter()
         samples = 0
         for x0, y0, w, h, _ in sample:
-            renderer._crop(params, x0, y0, w, h)
+            renderer.scenes.crop(params, x0, y0, w, h)
             np.array(renderer.mi.render(scene, seed=1, spp=cfg.render.spp))
             samples += w * h * cfg.render.spp
         per_window = (time.perf_counter() - t0) / len(sample)
@@ -82,10 +85,10 @@ def _run_child(mode: str, case_index: int) -> None:
         t1 = time.perf_counter()
         tmp = REPO / ".bench_tmp"
         tmp.mkdir(exist_ok=True)
-        R.write_exr(tmp / "image.exr", res.image)
+        write_exr(tmp / "image.exr", res.image)
         result["seconds_write_exr"] = time.perf_counter() - t1
         t1 = time.perf_counter()
-        R.write_png(tmp / "image.png", res.image)
+        write_png(tmp / "image.png", res.image)
         result["seconds_write_png"] = time.perf_counter() - t1
         for p in tmp.iterdir():
             p.unlink()
@@ -95,7 +98,7 @@ def _run_child(mode: str, case_index: int) -> None:
         result["peak_rss_gb_stage"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e6
         if not roi:
             # interleave stage and bare mi.render so that load from other jobs hits both alike; min of each
-            scene, _ = renderer.aim(exposure, film)
+            scene, _ = renderer.aim(exposure)
             mi = renderer.mi
             np.array(mi.render(scene, seed=0, spp=cfg.render.spp))  # warm-up
             bare_times = []
@@ -147,8 +150,8 @@ def speed() -> None:
 def spp_table() -> None:
     """Worst and RMS centroid - projection at the smallest disc of the 20 cases (case 1 plane 1: 45 m, c = 100
     mm, 10 um -> radius 22.2 px), over 8 seeds x 2 targets, per spp and sampler; and tracing time per Mpx."""
-    from pipeline import render as R
-    from pipeline.geometry import case_exposures
+    from pipeline.camera.exposure import case_exposures
+    from pipeline.imaging.render.renderer import Renderer
     from tests.render_helpers import disc_centroids_px, tiny_config
 
     print("spp  sampler      rim spp   RMS px   worst px   s per Mpx (tracing)")
@@ -158,7 +161,7 @@ def spp_table() -> None:
         cfg = tiny_config(distance_m=45.0, principal_point_mm=(0.0, 0.0), x=(0, 1, 1), z=(0, 0, 2),
                           station_xz=(0.6, 0.0), format_mm=(12.0, 6.0), spp=spp,
                           render={"sampler": sampler, "edge_spp": edge_spp})  # fmt: skip
-        renderer = R.Renderer(cfg)
+        renderer = Renderer(cfg)
         exposure = case_exposures(cfg, cfg.cases[0])[0]
         errs, secs, pix = [], 0.0, 0
         for s in range(8):
@@ -180,10 +183,11 @@ def pitch_table() -> None:
     of 10 markers cv2.aruco decodes (correct id, none wrong), per pixel pitch."""
     import cv2
 
-    from pipeline import render as R
+    from pipeline.camera.exposure import case_exposures
     from pipeline.config import SensorConfig
-    from pipeline.geometry import case_exposures
-    from pipeline.sensor import apply_sensor
+    from pipeline.imaging.exr import display_png
+    from pipeline.imaging.render.renderer import Renderer
+    from pipeline.imaging.sensor import apply_sensor
     from tests.render_helpers import tiny_config
 
     dictionary = cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_5X5_1000)
@@ -197,16 +201,20 @@ def pitch_table() -> None:
         from pipeline.config import parse_config
 
         cfg = parse_config(data)
-        renderer = R.Renderer(cfg)
+        renderer = Renderer(cfg)
         exposure = case_exposures(cfg, cfg.cases[0])[0]
         res = renderer.render(exposure, np.random.SeedSequence(0))
-        _c, ids, _r = detector.detectMarkers(R.display_png(res.image))
+        _c, ids, _r = detector.detectMarkers(display_png(res.image))
         found = [] if ids is None else [int(i) for i in ids.ravel()]
-        expected = set(int(i) for i in res.truth["target_id"][res.truth["visible"]])
+        # on the sensor and unoccluded, whatever the marker's size: truth's `visible` (measurable) also asks for a
+        # marker the detector can decode, which is what this table measures
+        t = res.truth
+        shown = t["in_image"] & ~t["disc_occluded"] & ~t["marker_occluded"]
+        expected = set(int(i) for i in t["target_id"][shown])
         # a plausible sensor: 0.7 px blur, 10k e- for white of a 15k e- well, 10 e- read noise, 12 bits
         noisy_sensor = SensorConfig(blur_sigma_px=0.7, white_e=10000, full_well_e=15000, read_noise_e=10, bits=12)
         noisy = apply_sensor(res.image, noisy_sensor, np.random.default_rng(0))
-        _c, nids, _r = detector.detectMarkers(R.display_png(noisy))
+        _c, nids, _r = detector.detectMarkers(display_png(noisy))
         nfound = set() if nids is None else set(int(i) for i in nids.ravel())
         scale = 45.0 / 100.0 * pitch  # mm on the object per pixel
         print(f"{pitch:>8.1f}{100.0 / scale:>16.1f}{30.0 / scale:>15.2f}"
@@ -228,14 +236,16 @@ def ids_check(run_dir: str) -> None:
 
     import cv2
 
-    from pipeline import render as R
+    from pipeline.camera.exposure import case_exposures
     from pipeline.config import load_config
-    from pipeline.geometry import case_exposures
+    from pipeline.imaging.render.cache import exposure_name
+    from pipeline.testfield.grid import build_test_object
+    from pipeline.testfield.plates import plate_layout
 
     run = Path(run_dir)
     cfg = load_config(run / "config.resolved.yaml")
-    renderer_layout = R.plate_layout(cfg.test_object)
-    obj = R.build_test_object(cfg.test_object)
+    renderer_layout = plate_layout(cfg.test_object)
+    obj = build_test_object(cfg.test_object)
     marker_pts = obj.points_m.copy()
     marker_pts[:, 0] += renderer_layout.marker_centre_m[0]
     marker_pts[:, 2] += renderer_layout.marker_centre_m[1]
@@ -247,14 +257,13 @@ def ids_check(run_dir: str) -> None:
     print("exposure          visible  decoded  wrong  partial")
     for case in cfg.cases:
         for ei, exposure in enumerate(case_exposures(cfg, case)):
-            folder = run / "cases" / case.name / R.exposure_name(ei)
+            folder = run / "cases" / case.name / exposure_name(ei)
             if not (folder / "image.png").is_file():
                 continue
             img = cv2.imread(str(folder / "image.png"), cv2.IMREAD_GRAYSCALE)
             rows = list(csv.DictReader(open(folder / "truth.csv")))
             vis = {int(r["target_id"]) for r in rows if r["visible"] == "1"}
-            film = R.film_geometry(exposure.camera, exposure.coverage_mm)
-            expected_uv, _ = R.project_px(exposure, film, marker_pts)
+            expected_uv, _ = exposure.project_px(marker_pts)
             corners, ids, _r = detector.detectMarkers(img)
             found, wrong = set(), 0
             for c, i in zip(corners or [], [] if ids is None else ids.ravel()):
@@ -265,7 +274,7 @@ def ids_check(run_dir: str) -> None:
                 wrong += not ok
             row = np.array([len(vis), len(found & vis), wrong, len(found - vis)])
             totals += row
-            print(f"{case.name + '/' + R.exposure_name(ei):<18}{row[0]:>7}{row[1]:>9}{row[2]:>7}{row[3]:>9}")
+            print(f"{case.name + '/' + exposure_name(ei):<18}{row[0]:>7}{row[1]:>9}{row[2]:>7}{row[3]:>9}")
     print(f"all: {totals[1]} of {totals[0]} visible targets decoded, {totals[2]} misidentified, {totals[3]} partial")
 
 

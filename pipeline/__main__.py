@@ -4,7 +4,10 @@ from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
 
+from . import runfolder
+from .config import load_config
 from .errors import PipelineError
 
 
@@ -43,35 +46,42 @@ def _parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _run_dir(out: str | None, stage: str, config_path: str) -> Path:
+    return Path(out) if out is not None else runfolder.default_run_dir(f"{stage}-{Path(config_path).stem}")
+
+
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
+    # each stage is imported when asked for: `predict` should not pay for Mitsuba, OpenCV and matplotlib
     try:
+        config = load_config(args.config)
+        quiet = {"show_progress": not args.quiet}
         if args.stage == "predict":
-            from . import predict
+            from .stages import predict
 
             if args.workers is not None and args.workers < 1:
                 raise PipelineError(f"--workers: expected a positive integer, found {args.workers}")
-            run_dir = predict.main(args.config, args.out, args.overwrite, args.workers, show_progress=not args.quiet)
-            print(f"wrote {run_dir}/comparison.csv and {run_dir}/report.md")
+            run_dir = predict.main(config, _run_dir(args.out, "predict", args.config), args.overwrite,
+                                   workers=args.workers, **quiet)  # fmt: skip
+            print(f"wrote {run_dir}/comparison.csv, {run_dir}/visibility.csv and {run_dir}/report.md")
         elif args.stage == "render":
-            from . import render
+            from .stages import render
 
-            run_dir = render.main(
-                args.config, args.out, args.overwrite, args.roi, args.case, show_progress=not args.quiet
-            )
+            run_dir = render.main(config, _run_dir(args.out, "render", args.config), args.overwrite, roi=args.roi,
+                                  cases=args.case, **quiet)  # fmt: skip
             print(f"wrote {run_dir}/cases/<case>/<exposure>/image.exr, image.png, truth.csv")
         elif args.stage == "detect":
-            from . import detect
+            from .stages import detect
 
-            run_dir = detect.main(args.config, args.out, cases=args.case, show_progress=not args.quiet)
+            run_dir = detect.main(config, Path(args.out), cases=args.case, **quiet)
             print(f"wrote detections.csv per exposure, {run_dir}/detect_summary.csv and {run_dir}/detect_report.md")
         elif args.stage == "run":
-            from . import run
+            from .stages import run
 
             if args.workers < 1:
                 raise PipelineError(f"--workers: expected a positive integer, found {args.workers}")
-            run_dir = run.main(args.config, args.out, args.workers, args.scheduler, args.overwrite,
-                               show_progress=not args.quiet)  # fmt: skip
+            run_dir = run.main(config, _run_dir(args.out, "run", args.config), args.overwrite, workers=args.workers,
+                               scheduler=args.scheduler, **quiet)  # fmt: skip
             print(f"wrote {run_dir}/comparison.csv, {run_dir}/report.md and {run_dir}/report.html")
     except PipelineError as exc:
         print(f"error: {exc}", file=sys.stderr)

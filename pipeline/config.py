@@ -18,6 +18,7 @@ import numpy as np
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
+from .camera.frames import cam_from_object
 from .errors import ConfigError
 
 AXES = ("X", "Y", "Z")
@@ -28,9 +29,11 @@ class _Model(BaseModel):
 
 
 class Distortion(_Model):
-    """Brown–Conrady lens distortion on film coordinates in mm (radial k1..k3, decentring p1, p2).
+    """Brown–Conrady lens distortion on film coordinates in mm from the principal point (radial k1 mm^-2, k2
+    mm^-4, k3 mm^-6; decentring p1, p2 mm^-1) and the affinity b1, b2 (camera/model.py gives the equations).
 
-    Accuracy models assume a calibrated camera and ignore it; the render stage uses it.
+    The render stage images through it; the detector removes it, so adjustments and predictions work in ideal
+    (pinhole) film coordinates.
     """
 
     k1: float = 0.0
@@ -38,6 +41,8 @@ class Distortion(_Model):
     k3: float = 0.0
     p1: float = 0.0
     p2: float = 0.0
+    b1: float = 0.0
+    b2: float = 0.0
 
 
 class CameraConfig(_Model):
@@ -196,17 +201,8 @@ class StationConfig(_Model):
 
     @property
     def cam_from_object(self) -> np.ndarray:
-        """(3, 3) rotation taking object-frame vectors to camera-frame vectors.
-
-        Camera frame: x_c along film x, z_c along film z, y_c pointing back from the scene towards the
-        camera, so a point in front has y_c < 0 (as the paper's relative Y in equation 6).
-        R = R_y(kappa) @ R_z(phi) @ R_x(omega) with right-hand-rule elementary rotations.
-        """
-        om, ph, ka = np.radians(self.rotation_deg)
-        rx = np.array([[1, 0, 0], [0, math.cos(om), math.sin(om)], [0, -math.sin(om), math.cos(om)]])
-        rz = np.array([[math.cos(ph), math.sin(ph), 0], [-math.sin(ph), math.cos(ph), 0], [0, 0, 1]])
-        ry = np.array([[math.cos(ka), 0, -math.sin(ka)], [0, 1, 0], [math.sin(ka), 0, math.cos(ka)]])
-        return ry @ rz @ rx
+        """(3, 3) rotation taking object-frame vectors to camera-frame vectors (camera.frames.cam_from_object)."""
+        return cam_from_object(self.rotation_deg)
 
     @property
     def is_level(self) -> bool:

@@ -11,3 +11,11 @@ class ConfigError(PipelineError):
 
 class RunFolderError(PipelineError):
     """A run folder that cannot be created or would be overwritten."""
+
+
+class RenderError(PipelineError):
+    """A render that cannot be done as asked."""
+
+
+class DetectError(PipelineError):
+    """An image or run folder the detect stage cannot work on."""

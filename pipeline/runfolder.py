@@ -28,31 +28,62 @@ from .errors import RunFolderError
 REPO_ROOT = Path(__file__).resolve().parent.parent
 DEFAULT_OUTPUTS = REPO_ROOT / "outputs"
 
+# Every file name of the run folder (docs/dataflow.md): the contract between stages and with the user.
+CONFIG_RESOLVED = "config.resolved.yaml"
+VERSIONS_JSON = "versions.json"
+COMPARISON_CSV = "comparison.csv"
+VISIBILITY_CSV = "visibility.csv"
+REPORT_MD = "report.md"
+REPORT_HTML = "report.html"
+FIGURES_DIR = "figures"
+DETECT_SUMMARY_CSV = "detect_summary.csv"
+DETECT_REPORT_MD = "detect_report.md"
+DETECT_JSON = "detect.json"
+RENDER_JSON = "render.json"
+CASES_DIR = "cases"
+STAGES_DIR = "stages"
+ERROR_TXT = "error.txt"
+POINTS_CSV = "points.csv"
+IMAGE_EXR = "image.exr"
+IMAGE_PNG = "image.png"
+LINEAR_EXR = "linear.exr"
+TRUTH_CSV = "truth.csv"
+ROI_WINDOWS_CSV = "roi_windows.csv"
+DETECTIONS_CSV = "detections.csv"
+REJECTIONS_CSV = "rejections.csv"
+PRECISION_JSON = "precision.json"
+
+
+def realisation_detections_csv(k: int) -> str:
+    """detections.csv of image-mode realisation k (k = 0: the rendered image itself)."""
+    return DETECTIONS_CSV if k == 0 else f"detections_rep{k}.csv"
+
+
 # Packages whose versions can change a result; recorded in versions.json.
 _TRACKED = ("numpy", "scipy", "pydantic", "PyYAML", "mitsuba", "drjit", "opencv-contrib-python-headless", "OpenEXR")
 
 
-def prepare(out_dir: str | Path | None, stem: str, overwrite: bool = False) -> Path:
-    """Create the run folder.
+def default_run_dir(stem: str) -> Path:
+    """A new, not yet existing folder outputs/<stem>-<timestamp>[-k]."""
+    stamp = datetime.now().strftime("%Y%m%d-%H%M%S")
+    path = DEFAULT_OUTPUTS / f"{stem}-{stamp}"
+    k = 2
+    while path.exists():
+        path = DEFAULT_OUTPUTS / f"{stem}-{stamp}-{k}"
+        k += 1
+    return path
 
-    out_dir None: a new folder outputs/<stem>-<timestamp>. An existing non-empty folder is refused unless
-    `overwrite`, so no earlier run is replaced silently.
-    """
-    if out_dir is None:
-        stamp = datetime.now().strftime("%Y%m%d-%H%M%S")
-        path = DEFAULT_OUTPUTS / f"{stem}-{stamp}"
-        k = 2
-        while path.exists():
-            path = DEFAULT_OUTPUTS / f"{stem}-{stamp}-{k}"
-            k += 1
-    else:
-        path = Path(out_dir)
-        if path.exists() and not path.is_dir():
-            raise RunFolderError(f"{path}: expected a folder for the run, found a file; fix: choose another --out")
-        if path.is_dir() and any(path.iterdir()) and not overwrite:
-            raise RunFolderError(
-                f"{path}: the folder already holds a run; fix: choose another --out, or pass --overwrite to replace it"
-            )
+
+def prepare(path: str | Path, overwrite: bool = False, reuse: bool = False) -> Path:
+    """Create the run folder `path`. An existing non-empty folder is refused unless `overwrite` (so no earlier
+    run is replaced silently) or `reuse` (a stage that adds to a run folder, the render cache)."""
+    path = Path(path)
+    if path.exists() and not path.is_dir():
+        raise RunFolderError(f"{path}: expected a folder for the run, found a file; fix: choose another --out")
+    if path.is_dir() and any(path.iterdir()) and not (overwrite or reuse):
+        raise RunFolderError(
+            f"{path}: the folder already holds a run; fix: choose another --out, or pass --overwrite to replace it"
+        )
     path.mkdir(parents=True, exist_ok=True)
     return path
 
@@ -138,8 +169,8 @@ def versions() -> dict[str, str]:
 
 def write_inputs(run_dir: Path, config: Config) -> None:
     """config.resolved.yaml (the config after defaults) and versions.json."""
-    write_text(run_dir / "config.resolved.yaml", yaml.safe_dump(config.resolved(), sort_keys=False))
-    write_text(run_dir / "versions.json", json.dumps(versions(), indent=2) + "\n")
+    write_text(run_dir / CONFIG_RESOLVED, yaml.safe_dump(config.resolved(), sort_keys=False))
+    write_text(run_dir / VERSIONS_JSON, json.dumps(versions(), indent=2) + "\n")
 
 
 @contextlib.contextmanager
@@ -179,3 +210,11 @@ def stage_bars(stages: tuple[str, ...], total: int, enabled: bool = True) -> Ite
                 prog.update(tasks[s], completed=n)
 
         yield update
+
+
+def write_table(path: Path, rows: list[dict[str, object]], columns: tuple[str, ...]) -> None:
+    """write_csv, but a table with no rows still gets the header (a reader can tell 'none' from 'missing')."""
+    if rows:
+        write_csv(path, rows)
+    else:
+        write_text(path, ",".join(columns) + "\n")

@@ -1,5 +1,5 @@
-# The three-plane test object as the render stage builds it. Read by pipeline/targets.py (plate layout) and
-# pipeline/render.py (integrator, radiances); the target points themselves come from the config's test_object.
+# The three-plane test object as the render stage builds it. Read by pipeline/testfield/plates.py (plate layout) and
+# pipeline/imaging/render/ (integrator, radiances); the target points themselves come from the config's test_object.
 # Object frame as in the paper: X along the base, Y depth (towards the stations), Z up; metres.
 # Design and justification: docs/render.md.
 

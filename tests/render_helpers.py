@@ -86,7 +86,7 @@ def dump_on_failure(tmp_path: Path, **images: np.ndarray):
     except AssertionError:
         import cv2
 
-        from pipeline.render import display_png
+        from pipeline.imaging.exr import display_png
 
         for name, img in images.items():
             np.save(tmp_path / f"{name}.npy", img)

@@ -4,10 +4,11 @@ against the per-point formulas and against Monte Carlo."""
 import numpy as np
 import pytest
 
-from pipeline import accuracy
+from pipeline.accuracy import abdel_aziz as accuracy
+from pipeline.accuracy.covariance import intersection_covariance_m2
+from pipeline.adjustment.intersection import intersect_lsq
+from pipeline.camera.exposure import Exposure
 from pipeline.config import CameraConfig, StationConfig
-from pipeline.geometry import Exposure, film_jacobian_mm_per_m, project_film_mm
-from pipeline.triangulate import intersect_lsq
 
 
 def test_s2_unit_at_stations_and_half_at_midpoint():
@@ -95,7 +96,7 @@ def test_covariance_equals_per_point_formulas_in_the_normal_case():
     e1 = Exposure.from_station(_camera(), StationConfig(position_m=(2.0, y0, 2.0)), None)
     e2 = Exposure.from_station(_camera(), StationConfig(position_m=(2.0 + base, y0, 2.0)), None)
     pts = rng.uniform([0, 0, 0], [10, 3, 14], (40, 3))
-    cov = accuracy.intersection_covariance_m2([film_jacobian_mm_per_m(e1, pts), film_jacobian_mm_per_m(e2, pts)], 0.005)
+    cov = intersection_covariance_m2([e1.film_jacobian_mm_per_m(pts), e2.film_jacobian_mm_per_m(pts)], 0.005)
     per_point = accuracy.per_point_sigma_m(pts[:, 0] - 2.0, y0 - pts[:, 1], pts[:, 2] - 2.0, 100.0, base, 0.005)
     np.testing.assert_allclose(np.sqrt(np.diagonal(cov, axis1=1, axis2=2)), per_point, rtol=1e-9)
 
@@ -103,13 +104,13 @@ def test_covariance_equals_per_point_formulas_in_the_normal_case():
 def test_jacobian_matches_finite_differences_for_a_rotated_camera():
     e = Exposure.from_station(_camera(64.0), StationConfig(position_m=(1.0, 12.0, 2.0), rotation_deg=(4, -9, 2)), None)
     pts = np.random.default_rng(3).uniform([0, 0, 0], [5, 3, 6], (20, 3))
-    jac = film_jacobian_mm_per_m(e, pts)
+    jac = e.film_jacobian_mm_per_m(pts)
     h = 1e-6
     for k in range(3):
         dp, dm = pts.copy(), pts.copy()
         dp[:, k] += h
         dm[:, k] -= h
-        fd = (project_film_mm(e, dp)[0] - project_film_mm(e, dm)[0]) / (2 * h)
+        fd = (e.project_film_mm(dp)[0] - e.project_film_mm(dm)[0]) / (2 * h)
         np.testing.assert_allclose(jac[:, :, k], fd, rtol=1e-6, atol=1e-7)
 
 
@@ -148,11 +149,11 @@ def test_monte_carlo_least_squares_intersection_matches_covariance_on_random_con
     pts = rng.uniform([0, 0, 0], [3, 2, 4], (5, 3))
     sigma = 0.005
     trials = 4000
-    f = np.stack([project_film_mm(e1, pts)[0], project_film_mm(e2, pts)[0]], axis=1)  # (5, 2, 2)
+    f = np.stack([e1.project_film_mm(pts)[0], e2.project_film_mm(pts)[0]], axis=1)  # (5, 2, 2)
     noisy = f[None] + sigma * rng.standard_normal((trials,) + f.shape)
     est = intersect_lsq([e1, e2], noisy.reshape(-1, 2, 2)).points_m.reshape(trials, 5, 3)
     err = est - pts[None]
-    cov = accuracy.intersection_covariance_m2([film_jacobian_mm_per_m(e1, pts), film_jacobian_mm_per_m(e2, pts)], sigma)
+    cov = intersection_covariance_m2([e1.film_jacobian_mm_per_m(pts), e2.film_jacobian_mm_per_m(pts)], sigma)
     emp_var = (err**2).mean(axis=0)  # (5, 3)
     pred_var = np.diagonal(cov, axis1=1, axis2=2)
     # the variance estimate of 4000 normal draws has relative standard error sqrt(2/4000) = 2.2 %;

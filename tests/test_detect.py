@@ -8,12 +8,27 @@ import math
 import numpy as np
 import pytest
 
-from pipeline import detect, synthetic
+from pipeline.camera.model import CameraModel
 from pipeline.config import TestObjectConfig as _TestObjectConfig
-from pipeline.detect import DetectError, Intrinsics
-from pipeline.targets import plate_layout
+from pipeline.detect import bound, conics, disc_fit
+from pipeline.detect.detector import detect_image
+from pipeline.detect.images import load_image
+from pipeline.detect.settings import DetectSettings
+from pipeline.errors import DetectError
+from pipeline.imaging import synthetic
+from pipeline.testfield.plates import plate_layout
 
 C_PX = 10_000.0  # principal distance of the P-31 at 10 µm pixels
+PITCH_MM = 0.01
+
+
+def _camera(c_px: float, cx_px: float, cy_px: float, shape: tuple[int, int]) -> CameraModel:
+    """A distortion-free camera of principal distance c_px and principal point (cx_px, cy_px) in OpenCV pixels
+    for images of `shape` (H, W), at 10 um pixels."""
+    h, w = shape
+    pp_mm = ((cx_px - (w - 1) / 2) * PITCH_MM, ((h - 1) / 2 - cy_px) * PITCH_MM)
+    return CameraModel(principal_distance_mm=c_px * PITCH_MM, pixel_pitch_mm=PITCH_MM, width_px=w, height_px=h,
+                       principal_point_mm=pp_mm)  # fmt: skip
 
 
 @pytest.fixture(scope="module")
@@ -27,7 +42,7 @@ def _grid(layout, radius_px, seed, n=12, columns=4, blur=0.7, noise=0.0):
         layout, list(range(100, 100 + n)), radius_px / layout.disc_radius_m, columns, rng
     )
     image = synthetic.synthetic_image(shape, layout, plates, blur_sigma_px=blur, noise_sigma=noise, rng=rng)
-    return image, plates, Intrinsics(C_PX, shape[1] / 2, shape[0] / 2)
+    return image, plates, _camera(C_PX, shape[1] / 2, shape[0] / 2, shape)
 
 
 def _errors(result, plates):
@@ -37,15 +52,15 @@ def _errors(result, plates):
 
 def test_marker_corner_order_matches_the_texture(layout):
     # ArUco returns top-left, top-right, bottom-right, bottom-left of the printed marker (row 0 at +b)
-    image, _plates, intr = _grid(layout, 22.0, 0, n=4)
-    res = detect.detect_image(image, layout, 600, intrinsics=intr)
+    image, _plates, cam = _grid(layout, 22.0, 0, n=4)
+    res = detect_image(image, layout, 600, camera=cam)
     assert sorted(d.target_id for d in res.detections) == [100, 101, 102, 103]
 
 
 @pytest.mark.parametrize("radius_px, blur", [(22.0, 0.0), (22.0, 0.7), (60.0, 1.2)])
 def test_noise_free_centres_are_unbiased(layout, radius_px, blur):
-    image, plates, intr = _grid(layout, radius_px, 1, blur=blur)
-    res = detect.detect_image(image, layout, 600, intrinsics=intr)
+    image, plates, cam = _grid(layout, radius_px, 1, blur=blur)
+    res = detect_image(image, layout, 600, camera=cam)
     assert len(res.detections) == len(plates), [r.reason for r in res.rejections]
     err = _errors(res, plates)
     # done-when: |mean| <= 0.01 px and RMS <= 0.02 px per axis (measured ~0.001 and ~0.003)
@@ -57,13 +72,13 @@ def test_noisy_centres_reach_the_cramer_rao_bound_and_the_covariance_is_honest(l
     sigma_n, blur, rho = 0.03, 0.7, 22.0
     errs, sig = [], []
     for seed in range(3):
-        image, plates, intr = _grid(layout, rho, 10 + seed, blur=blur, noise=sigma_n)
-        res = detect.detect_image(image, layout, 600, intrinsics=intr)
+        image, plates, cam = _grid(layout, rho, 10 + seed, blur=blur, noise=sigma_n)
+        res = detect_image(image, layout, 600, camera=cam)
         assert len(res.detections) == len(plates)
         errs.append(_errors(res, plates))
         sig += [np.sqrt(np.diag(d.cov_px2)) for d in res.detections]
     err = np.concatenate(errs)
-    crlb = detect.crlb_closed_form_px(rho, 1.0, sigma_n, blur)
+    crlb = bound.crlb_closed_form_px(rho, 1.0, sigma_n, blur)
     rms = np.sqrt((err**2).mean(axis=0))
     # 72 samples per axis: the RMS has ~8 % relative standard error; 1.5x is the done-when line
     assert rms.max() <= 1.5 * crlb, (rms, crlb)
@@ -78,15 +93,15 @@ def test_disc_model_jacobian_is_the_derivative_of_the_model():
         p = np.array([50.3, 47.8, 20 + rng.normal(), 2 * rng.normal(), 18 + rng.normal(), 0.1, 0.8,
                       0.05 + abs(rng.normal())])  # fmt: skip
         u, v = uu.ravel().astype(float), vv.ravel().astype(float)
-        keep = np.abs(detect.edge_distance_px(p, u, v)[0]) < 5
+        keep = np.abs(disc_fit.edge_distance_px(p, u, v)[0]) < 5
         u, v = u[keep], v[keep]
-        f, jac = detect.disc_model_jacobian(p, u, v)
-        np.testing.assert_allclose(f, detect.disc_model(p, u, v), atol=1e-14)
+        f, jac = disc_fit.disc_model_jacobian(p, u, v)
+        np.testing.assert_allclose(f, disc_fit.disc_model(p, u, v), atol=1e-14)
         for k in range(8):
             h = 1e-5 * max(1.0, abs(p[k]))
             dp = np.zeros(8)
             dp[k] = h
-            numeric = (detect.disc_model(p + dp, u, v) - detect.disc_model(p - dp, u, v)) / (2 * h)
+            numeric = (disc_fit.disc_model(p + dp, u, v) - disc_fit.disc_model(p - dp, u, v)) / (2 * h)
             # central differences are good to ~1e-6 of the column's scale here (truncation and rounding)
             assert np.abs(jac[:, k] - numeric).max() <= 1e-5 * np.abs(numeric).max(), k
 
@@ -98,11 +113,11 @@ def test_weighted_fit_reaches_the_bound_under_photon_noise(layout):
     import dataclasses
 
     from pipeline.config import SensorConfig
-    from pipeline.sensor import apply_sensor, noise_model
+    from pipeline.imaging.sensor import apply_sensor, noise_model
 
     sensor = SensorConfig()
     rho = 22.0
-    crlb = detect.crlb_disc_px(rho, 0.0, 1.0, 0.0, noise_model(sensor)[1])
+    crlb = bound.crlb_disc_px(rho, 0.0, 1.0, 0.0, noise_model(sensor)[1])
     rng = np.random.default_rng(11)
     size = 84
     errs = {False: [], True: []}
@@ -112,8 +127,8 @@ def test_weighted_fit_reaches_the_bound_under_photon_noise(layout):
         plate = synthetic.PlateInstance(0, synthetic.fronto_parallel(tuple(c), rho / layout.disc_radius_m))
         image = apply_sensor(synthetic.synthetic_image((size, size), layout, [plate], fine=64), sensor, rng)
         for weighted in (False, True):
-            settings = dataclasses.replace(detect.DetectSettings(), weighted=weighted)
-            fit = detect.fit_disc(image.astype(np.float64), c + 0.2, np.eye(2) * rho, settings, 4.0, 0.0, 1.0)
+            settings = dataclasses.replace(DetectSettings(), weighted=weighted)
+            fit = disc_fit.fit_disc(image.astype(np.float64), c + 0.2, np.eye(2) * rho, settings, 4.0, 0.0, 1.0)
             errs[weighted].append(fit.centre_px - c)
             if weighted:
                 sig.append(np.sqrt(np.diag(fit.cov_px2)))
@@ -128,10 +143,10 @@ def test_weighted_fit_reaches_the_bound_under_photon_noise(layout):
 def test_closed_form_crlb_agrees_with_the_numeric_one_from_the_rendering_model(layout):
     var = lambda mu: np.full_like(np.asarray(mu, dtype=float), 0.02**2)  # noqa: E731
     for rho, blur in ((22.0, 0.0), (22.0, 0.7), (40.0, 1.5)):
-        closed = detect.crlb_closed_form_px(rho, 1.0, 0.02, blur)
-        assert detect.crlb_disc_px(rho, 0.0, 1.0, blur, var) == pytest.approx(closed, rel=1e-3)
+        closed = bound.crlb_closed_form_px(rho, 1.0, 0.02, blur)
+        assert bound.crlb_disc_px(rho, 0.0, 1.0, blur, var) == pytest.approx(closed, rel=1e-3)
         # the Gaussian line-spread approximation of box (x) blur: within 5 % (measured 1-4 %)
-        assert detect.crlb_numeric_px(layout, rho, blur, var) == pytest.approx(closed, rel=0.05)
+        assert bound.crlb_numeric_px(layout, rho, blur, var) == pytest.approx(closed, rel=0.05)
 
 
 @pytest.mark.parametrize("axis", ["vertical", "horizontal"])
@@ -142,9 +157,9 @@ def test_eccentricity_of_a_tilted_target_is_corrected(layout, axis, tilt_deg):
     centre = (rho * 1.5 + 20.3, shape[0] / 2 + 0.37)
     plate = synthetic.PlateInstance(7, synthetic.tilted(centre, rho / layout.disc_radius_m, c_px, tilt_deg, axis))
     image = synthetic.synthetic_image(shape, layout, [plate], blur_sigma_px=0.7)
-    intr = Intrinsics(c_px, centre[0], centre[1])
-    before = detect.detect_image(image, layout, 600, intrinsics=intr, eccentricity="none").detections[0]
-    after = detect.detect_image(image, layout, 600, intrinsics=intr).detections[0]
+    cam = _camera(c_px, centre[0], centre[1], shape)
+    before = detect_image(image, layout, 600, camera=cam, eccentricity="none").detections[0]
+    after = detect_image(image, layout, 600, camera=cam).detections[0]
     e_before = np.hypot(before.u_px - plate.centre_px[0], before.v_px - plate.centre_px[1])
     e_after = np.hypot(after.u_px - plate.centre_px[0], after.v_px - plate.centre_px[1])
     predicted = rho**2 * abs(math.sin(math.radians(2 * tilt_deg))) / (2 * c_px)  # DESIGN.md's approximation
@@ -153,8 +168,8 @@ def test_eccentricity_of_a_tilted_target_is_corrected(layout, axis, tilt_deg):
 
 
 def test_fronto_parallel_target_gets_no_correction(layout):
-    image, _plates, intr = _grid(layout, 40.0, 3, noise=0.02)
-    res = detect.detect_image(image, layout, 600, intrinsics=intr)
+    image, _plates, cam = _grid(layout, 40.0, 3, noise=0.02)
+    res = detect_image(image, layout, 600, camera=cam)
     ecc = np.array([[d.quality["ecc_u_px"], d.quality["ecc_v_px"]] for d in res.detections])
     assert np.abs(ecc).max() <= 0.005  # an insignificant ellipticity is not turned into a tilt
 
@@ -173,14 +188,15 @@ def test_occluded_partial_and_foreign_targets_are_rejected_with_reasons(layout):
         synthetic.PlateInstance(700, synthetic.fronto_parallel((500.0, 150.0), k)),  # not a test-object id
     ]
     image = synthetic.synthetic_image(shape, layout, plates, blur_sigma_px=0.7, noise_sigma=0.01)
-    res = detect.detect_image(image, layout, 600)
+    res = detect_image(image, layout, 600)
     ids = {d.target_id for d in res.detections}
     reasons = {r.target_id: r.reason for r in res.rejections}
     assert 5 in ids and 6 not in ids and 9 not in ids and 700 not in ids
     assert "residual" in reasons[6] or "contrast" in reasons[6] or "radius" in reasons[6]
     assert "outside" in reasons[700]
-    if 9 in reasons:  # its marker may be decoded (then the disc window is refused) or not found at all
-        assert "inside the image" in reasons[9]
+    # id 9's marker lies 0.285 m x 220 px/m = 63 px right of its disc, well inside the image: it is decoded, and the
+    # disc window that reaches past the left edge is refused
+    assert "inside the image" in reasons[9]
 
 
 def test_duplicate_ids_are_ambiguous(layout):
@@ -188,27 +204,27 @@ def test_duplicate_ids_are_ambiguous(layout):
     plates = [synthetic.PlateInstance(3, synthetic.fronto_parallel((100.0, 70.0), k)),
               synthetic.PlateInstance(3, synthetic.fronto_parallel((430.0, 70.0), k))]  # fmt: skip
     image = synthetic.synthetic_image((150, 650), layout, plates, blur_sigma_px=0.7)
-    res = detect.detect_image(image, layout, 600)
+    res = detect_image(image, layout, 600)
     assert res.detections == []
     assert all("ambiguous" in r.reason for r in res.rejections) and len(res.rejections) == 2
 
 
 def test_empty_image_gives_no_detection(layout):
-    res = detect.detect_image(np.zeros((300, 400), np.float32), layout, 600)
+    res = detect_image(np.zeros((300, 400), np.float32), layout, 600)
     assert res.detections == [] and res.rejections == []
 
 
 def test_scaled_exposure_and_8_bit_images_measure_alike(layout, tmp_path):
     import cv2
 
-    image, plates, intr = _grid(layout, 30.0, 4, n=4)
+    image, plates, cam = _grid(layout, 30.0, 4, n=4)
     for name, data in (
         ("dim.tif", (image * 0.2 * 65535).astype(np.uint16)),
         ("img.png", (image * 255).round().astype(np.uint8)),
     ):
         cv2.imwrite(str(tmp_path / name), data)
-        loaded = detect.load_image(tmp_path / name)
-        res = detect.detect_image(loaded, layout, 600, intrinsics=intr)
+        loaded = load_image(tmp_path / name)
+        res = detect_image(loaded, layout, 600, camera=cam)
         assert len(res.detections) == 4
         assert np.abs(_errors(res, plates)).max() <= 0.02  # 8-bit quantisation costs < 0.02 px
 
@@ -216,40 +232,40 @@ def test_scaled_exposure_and_8_bit_images_measure_alike(layout, tmp_path):
 def test_exr_round_trip(layout, tmp_path):
     import OpenEXR
 
-    image, _plates, _intr = _grid(layout, 22.0, 5, n=4)
+    image, _plates, _cam = _grid(layout, 22.0, 5, n=4)
     path = tmp_path / "image.exr"
     with OpenEXR.File({"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}, {"Y": image}) as f:
         f.write(str(path))
-    assert np.array_equal(detect.load_image(path), image)
+    assert np.array_equal(load_image(path), image)
 
 
 def test_bad_files_fail_with_a_clear_message(tmp_path):
     with pytest.raises(DetectError, match="found nothing there"):
-        detect.load_image(tmp_path / "missing.exr")
+        load_image(tmp_path / "missing.exr")
     (tmp_path / "empty.png").write_bytes(b"")
     with pytest.raises(DetectError, match="empty file"):
-        detect.load_image(tmp_path / "empty.png")
+        load_image(tmp_path / "empty.png")
     (tmp_path / "corrupt.exr").write_bytes(b"\x76\x2f\x31\x01" + b"garbage" * 10)
     with pytest.raises(DetectError, match="readable OpenEXR"):
-        detect.load_image(tmp_path / "corrupt.exr")
+        load_image(tmp_path / "corrupt.exr")
     (tmp_path / "corrupt.png").write_bytes(b"\x89PNG\r\n\x1a\n" + b"garbage" * 10)
     with pytest.raises(DetectError, match="cannot decode"):
-        detect.load_image(tmp_path / "corrupt.png")
+        load_image(tmp_path / "corrupt.png")
     (tmp_path / "notes.txt").write_text("hello")
     with pytest.raises(DetectError, match="expected an image with suffix"):
-        detect.load_image(tmp_path / "notes.txt")
+        load_image(tmp_path / "notes.txt")
 
 
 def test_wrong_array_shape_is_refused(layout):
     with pytest.raises(DetectError, match=r"expected a single-channel \(H, W\) array"):
-        detect.detect_image(np.zeros((10, 10, 3)), layout, 600)
+        detect_image(np.zeros((10, 10, 3)), layout, 600)
 
 
 def test_circle_normals_match_a_known_pose():
-    k = Intrinsics(3000.0, 200.0, 400.0)
-    h = k.k @ np.column_stack([[np.cos(0.5), 0, np.sin(0.5)], [0, -1, 0], [0.3, -0.1, 5.0]])
-    normals = detect.circle_normals(detect.circle_image_conic(h, 0.1), k)
-    n_true = np.cross(h[:, 0] @ np.linalg.inv(k.k).T, h[:, 1] @ np.linalg.inv(k.k).T)
+    k = _camera(3000.0, 200.0, 400.0, (800, 400)).k_matrix
+    h = k @ np.column_stack([[np.cos(0.5), 0, np.sin(0.5)], [0, -1, 0], [0.3, -0.1, 5.0]])
+    normals = conics.circle_normals(conics.circle_image_conic(h, 0.1), k)
+    n_true = np.cross(h[:, 0] @ np.linalg.inv(k).T, h[:, 1] @ np.linalg.inv(k).T)
     n_true /= np.linalg.norm(n_true)
     assert np.abs(normals @ n_true).max() == pytest.approx(1.0, abs=1e-9)
 
@@ -257,8 +273,8 @@ def test_circle_normals_match_a_known_pose():
 def test_occlusion_truth_flags_the_far_plane_not_the_near_one(paper_config):
     # the detector's figures depend on truth.csv's visible flag: a plate on the nearest plane (Y = 3, facing
     # stations at Y = 45) cannot be hidden; targets on the farthest plane (Y = 0) are hidden behind nearer plates
-    from pipeline.geometry import build_test_object
-    from pipeline.targets import occlusion
+    from pipeline.testfield.grid import build_test_object
+    from pipeline.testfield.visibility import occlusion
 
     obj = build_test_object(paper_config.test_object)
     layout = plate_layout(paper_config.test_object)
@@ -274,13 +290,14 @@ def test_fit_from_a_poor_prediction_places_its_band_on_the_fitted_edge(layout, o
     rho = 43.4
     plate = synthetic.PlateInstance(7, synthetic.fronto_parallel((150.3, 150.7), rho / layout.disc_radius_m))
     clean = synthetic.synthetic_image((300, 300), layout, [plate]).astype(np.float32)
-    settings = detect.DetectSettings()
+    settings = DetectSettings()
     diff = []
     for seed in range(6):
         image = clean + 0.03 * np.random.default_rng(seed).standard_normal(clean.shape).astype(np.float32)
         args = dict(outer_limit_px=17.0, background0=0.0, contrast0=1.0)
-        poor = detect.fit_disc(image, plate.centre_px + np.array(offset_px), np.eye(2) * rho * scale, settings, **args)
-        good = detect.fit_disc(image, plate.centre_px + 0.1, np.eye(2) * rho, settings, **args)
+        poor = disc_fit.fit_disc(image, plate.centre_px + np.array(offset_px), np.eye(2) * rho * scale, settings,
+                                 **args)  # fmt: skip
+        good = disc_fit.fit_disc(image, plate.centre_px + 0.1, np.eye(2) * rho, settings, **args)
         diff.append(poor.centre_px - good.centre_px)
     # the same band as from a good prediction, hence the same estimate (before the fix: 0.01-0.02 px apart,
     # against a centre error of 0.003 px at this noise)

@@ -7,14 +7,16 @@ import sys
 import numpy as np
 import pytest
 
-from pipeline import detect, synthetic
-from pipeline.config import parse_config
-from pipeline.geometry import build_test_object, case_exposures, project_film_mm
-from pipeline.targets import plate_layout
+from pipeline.camera.exposure import case_exposures
+from pipeline.camera.model import CameraModel
+from pipeline.config import load_config, parse_config
+from pipeline.detect.table import DETECTION_COLUMNS
+from pipeline.imaging import synthetic
+from pipeline.stages import detect
+from pipeline.testfield.grid import build_test_object
+from pipeline.testfield.plates import plate_layout
 
 from .conftest import REPO
-
-render = pytest.importorskip("pipeline.render", reason="needs the render stage's pixel/film convention")
 
 CONFIG = {
     "name": "detect-small",
@@ -45,19 +47,17 @@ def run_folder(tmp_path_factory):
     layout = plate_layout(config.test_object)
     obj = build_test_object(config.test_object)
     case = config.cases[0]
-    camera = config.camera(case.camera)
-    film = render.film_geometry(camera, case.coverage_mm)
     rng = np.random.default_rng(7)
     for k, exposure in enumerate(case_exposures(config, case)):
         folder = root / "run" / "cases" / "a" / f"station{k + 1}"
         folder.mkdir(parents=True)
-        film_mm, depth_m = project_film_mm(exposure, obj.points_m)
-        uv = film.pixel_from_film(film_mm)
-        px_per_m = camera.principal_distance_mm / film.pitch_mm / depth_m
+        camera = exposure.camera
+        uv, depth_m = exposure.project_px(obj.points_m)
+        px_per_m = camera.c_px / depth_m
         plates = [
             synthetic.PlateInstance(int(i), synthetic.fronto_parallel(tuple(uv[i]), px_per_m[i])) for i in obj.target_id
         ]
-        image = synthetic.synthetic_image((film.height_px, film.width_px), layout, plates, 0.7, 0.01, rng)
+        image = synthetic.synthetic_image((camera.height_px, camera.width_px), layout, plates, 0.7, 0.01, rng)
         _write_exr(folder / "image.exr", image)
         with (folder / "truth.csv").open("w", newline="") as fh:
             w = csv.writer(fh)
@@ -72,7 +72,7 @@ def run_folder(tmp_path_factory):
 
 def test_stage_writes_detections_and_a_report_and_survives_a_corrupt_image(run_folder):
     config_path, run_dir = run_folder
-    detect.main(config_path, run_dir, show_progress=False)
+    detect.main(load_config(config_path), run_dir, show_progress=False)
     with (run_dir / "detect_summary.csv").open() as fh:
         rows = {r["exposure"]: r for r in csv.DictReader(fh)}
     assert "readable OpenEXR" in rows["station3"]["error"]
@@ -84,16 +84,21 @@ def test_stage_writes_detections_and_a_report_and_survives_a_corrupt_image(run_f
         assert max(abs(float(r["mean_u_px"])), abs(float(r["mean_v_px"]))) < 0.01
         with (run_dir / "cases" / "a" / name / "detections.csv").open() as fh:
             det = list(csv.DictReader(fh))
-        assert list(det[0])[:8] == list(detect.DETECTION_COLUMNS[:8])
+        assert list(det[0])[:8] == list(DETECTION_COLUMNS[:8])
         with (run_dir / "cases" / "a" / name / "truth.csv").open() as fh:
             truth = {int(t["target_id"]): t for t in csv.DictReader(fh)}
-        camera = parse_config(CONFIG).camera("small")
-        film = render.film_geometry(camera)
+        camera = CameraModel.of(parse_config(CONFIG).camera("small"))
+        pitch = camera.pixel_pitch_mm
         for d in det:
             t = truth[int(d["target_id"])]
-            x_mm, z_mm = film.film_from_pixel(np.array([[float(t["u_px"]), float(t["v_px"])]]))[0]
+            x_mm, z_mm = camera.ideal_from_pixel(np.array([[float(t["u_px"]), float(t["v_px"])]]))[0]
             assert float(d["x_mm"]) == pytest.approx(x_mm, abs=2e-4)  # 0.02 px at 10 µm
             assert float(d["z_mm"]) == pytest.approx(z_mm, abs=2e-4)
+            # no distortion: the film sigmas are the pixel sigmas times the pitch; the tolerance is the CSV's
+            # rounding (6 decimals: 5e-7 px times the 10 um pitch, plus 5e-7 um)
+            pitch_um = pitch * 1e3
+            assert float(d["sigma_x_um"]) == pytest.approx(float(d["sigma_u_px"]) * pitch_um, abs=1e-5)
+            assert float(d["sigma_z_um"]) == pytest.approx(float(d["sigma_v_px"]) * pitch_um, abs=1e-5)
     assert "Done-when figures" in (run_dir / "detect_report.md").read_text()
 
 

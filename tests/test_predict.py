@@ -8,8 +8,11 @@ import sys
 import numpy as np
 import pytest
 
-from pipeline import predict, report
-from pipeline.geometry import build_test_object, case_exposures, stereo_view
+from pipeline.accuracy import prediction as predict
+from pipeline.camera.exposure import case_exposures
+from pipeline.report import prediction as report
+from pipeline.testfield.grid import build_test_object
+from pipeline.testfield.visibility import stereo_view
 
 from .conftest import PAPER_CONFIG, REPO
 
@@ -102,6 +105,7 @@ def _run_cli(*args):
     )
 
 
+@pytest.mark.slow
 def test_cli_on_the_paper_config(tmp_path):
     out = tmp_path / "run"
     proc = _run_cli("predict", str(PAPER_CONFIG), "--out", str(out), "--quiet")

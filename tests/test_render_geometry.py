@@ -10,9 +10,14 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from pipeline import render as R
+from pipeline.camera.exposure import case_exposures
+from pipeline.camera.frames import WORLD_FROM_OBJECT
+from pipeline.camera.model import CameraModel
 from pipeline.config import CameraConfig
-from pipeline.geometry import case_exposures, project_film_mm
+from pipeline.imaging.exr import display_png
+from pipeline.imaging.render.renderer import Renderer
+from pipeline.imaging.render.scene import MITSUBA_TO_OPENCV_PX, WORLD_MM_PER_M, mitsuba_to_world
+from pipeline.imaging.render.truth import disc_rim_pixels, truth_table
 
 from .render_helpers import disc_centroids_px, dump_on_failure, tiny_config
 
@@ -22,7 +27,7 @@ VARIANTS = ["auto", "scalar_rgb"]
 def test_pixel_convention_formulas():
     cam = CameraConfig(name="c", principal_distance_mm=50, format_mm=(4.0, 3.0), pixel_pitch_um=10,
                        principal_point_mm=(0.25, -0.1))  # fmt: skip
-    film = R.film_geometry(cam)
+    film = CameraModel.of(cam)
     assert (film.width_px, film.height_px) == (400, 300)
     # centres at integers: the format centre is at ((W-1)/2, (H-1)/2); the principal point is offset in film axes
     assert film.cx_px == pytest.approx(199.5 + 25.0)
@@ -33,7 +38,7 @@ def test_pixel_convention_formulas():
     np.testing.assert_allclose(uv[1] - uv[0], [100.0, 0.0])  # +x right
     np.testing.assert_allclose(uv[2] - uv[0], [0.0, -100.0])  # +z up = smaller v
     np.testing.assert_allclose(film.film_from_pixel(uv), film_mm, atol=1e-12)
-    assert R.MITSUBA_TO_OPENCV_PX == -0.5
+    assert MITSUBA_TO_OPENCV_PX == -0.5
 
 
 def test_world_transform_is_a_proper_rotation_for_random_attitudes():
@@ -42,15 +47,15 @@ def test_world_transform_is_a_proper_rotation_for_random_attitudes():
     rng = np.random.default_rng(3)
     for _ in range(20):
         st = StationConfig(position_m=(0, 10, 0), rotation_deg=tuple(rng.uniform(-40, 40, 3)))
-        m = R.mitsuba_to_world(st.cam_from_object)
+        m = mitsuba_to_world(st.cam_from_object)
         np.testing.assert_allclose(m.T @ m, np.eye(3), atol=1e-12)
         assert np.linalg.det(m) == pytest.approx(1.0)
         # Mitsuba's forward axis is the camera's viewing direction (-y_c) mapped into the world
-        np.testing.assert_allclose(m[:, 2], R.WORLD_FROM_OBJECT @ -st.cam_from_object[1], atol=1e-12)
+        np.testing.assert_allclose(m[:, 2], WORLD_FROM_OBJECT @ -st.cam_from_object[1], atol=1e-12)
 
 
 def _render(cfg, variant, seed=0, roi=None, station=0):
-    renderer = R.Renderer(cfg, variant=variant)
+    renderer = Renderer(cfg, variant=variant)
     exposure = case_exposures(cfg, cfg.cases[0])[station]
     return renderer, exposure, renderer.render(exposure, np.random.SeedSequence(seed), roi=roi)
 
@@ -75,18 +80,17 @@ def test_mitsuba_pixel_centre_is_half_a_pixel_off(tmp_path):
     """Pin Mitsuba's convention with a bare mi.render: its pixel i covers [i, i+1), so a disc's centroid in
     pixel-index coordinates is our OpenCV u (= Mitsuba coordinate - 0.5), not the Mitsuba coordinate."""
     cfg = tiny_config(spp=256)
-    renderer = R.Renderer(cfg)
+    renderer = Renderer(cfg)
     exposure = case_exposures(cfg, cfg.cases[0])[0]
-    film = R.film_geometry(exposure.camera, exposure.coverage_mm)
-    scene, _ = renderer.aim(exposure, film)
+    scene, _ = renderer.aim(exposure)
     image = np.array(renderer.mi.render(scene, seed=1, spp=256), dtype=np.float32)[:, :, 0]
-    truth = R.truth_table(renderer.obj, exposure, film, renderer.layout)
+    truth = truth_table(renderer.obj, exposure, renderer.layout)
     vis = truth["visible"]
     uv = np.column_stack([truth["u_px"], truth["v_px"]])[vis]
     err = disc_centroids_px(image, uv, 10.0) - uv
     with dump_on_failure(tmp_path, bare_mi_render=image):
         assert np.abs(err).max() < 0.01
-        mitsuba_coords = uv - R.MITSUBA_TO_OPENCV_PX
+        mitsuba_coords = uv - MITSUBA_TO_OPENCV_PX
         assert np.abs(disc_centroids_px(image, uv, 10.0) - mitsuba_coords).min() > 0.49
 
 
@@ -108,8 +112,8 @@ def test_larger_x_right_larger_z_up():
 def test_truth_uses_the_collinearity_projection():
     cfg = tiny_config(rotation_deg=(0.2, 0.3, 10.0))
     renderer, exposure, res = _render(cfg, "auto")
-    film = R.film_geometry(exposure.camera, exposure.coverage_mm)
-    film_mm, depth = project_film_mm(exposure, renderer.obj.points_m)
+    film = exposure.camera
+    film_mm, depth = exposure.project_film_mm(renderer.obj.points_m)
     np.testing.assert_allclose(np.column_stack([res.truth["u_px"], res.truth["v_px"]]), film.pixel_from_film(film_mm))
     np.testing.assert_allclose(res.truth["depth_m"], depth)
 
@@ -123,9 +127,8 @@ def test_occlusion_truth_brackets_mitsuba_ray_casts(paper_case_renderer):
         pytest.skip("vectorised ray casts need a JIT variant")
     mi = renderer.mi
     exposure = case_exposures(cfg, cfg.cases[0])[0]
-    film = R.film_geometry(exposure.camera, exposure.coverage_mm)
-    scene, _ = renderer.aim(exposure, film)
-    truth = R.truth_table(renderer.obj, exposure, film, renderer.layout)
+    scene, _ = renderer.aim(exposure)
+    truth = truth_table(renderer.obj, exposure, renderer.layout)
     occ = truth["disc_occluded"]
     assert 0 < occ.sum() < len(occ), "case 1 should have some, not all, discs hidden"
     centre = exposure.position_m
@@ -138,13 +141,13 @@ def test_occlusion_truth_brackets_mitsuba_ray_casts(paper_case_renderer):
         pts[:, 1:, 2] += rim[:, 1]
         d = (pts - centre).reshape(-1, 3)
         dist = np.linalg.norm(d, axis=1)
-        dw = (d / dist[:, None]) @ R.WORLD_FROM_OBJECT.T
-        ow = np.repeat(renderer.world_mm(centre)[None], len(d), axis=0)
+        dw = (d / dist[:, None]) @ WORLD_FROM_OBJECT.T
+        ow = np.repeat(renderer.scenes.world_mm(centre)[None], len(d), axis=0)
         ray = mi.Ray3f(mi.Point3f(*ow.T.astype(np.float32)), mi.Vector3f(*dw.T.astype(np.float32)))
         si = scene.ray_intersect(ray)
         t_hit_mm = np.array(si.t)
         # hit clearly before the target's own plane (its backing sits 1 mm behind it)
-        blocked = (t_hit_mm < dist * R.WORLD_MM_PER_M - 0.5).reshape(len(pts), -1)
+        blocked = (t_hit_mm < dist * WORLD_MM_PER_M - 0.5).reshape(len(pts), -1)
         hits[scale] = blocked.any(axis=1)
     assert np.all(occ[hits[0.995]]), np.flatnonzero(hits[0.995] & ~occ)
     assert not np.any(occ & ~hits[1.005]), np.flatnonzero(occ & ~hits[1.005])
@@ -153,9 +156,10 @@ def test_occlusion_truth_brackets_mitsuba_ray_casts(paper_case_renderer):
 @pytest.fixture(scope="module")
 def paper_case_renderer():
     from pipeline.config import load_config
+    from pipeline.testfield.plates import SCENE_FILE
 
-    cfg = load_config(R.SCENE_FILE.parent.parent / "configs" / "paper_table1.yaml")
-    return R.Renderer(cfg), cfg
+    cfg = load_config(SCENE_FILE.parent.parent / "configs" / "paper_table1.yaml")
+    return Renderer(cfg), cfg
 
 
 def test_markers_identify_every_visible_target_at_the_smallest_scale(tmp_path):
@@ -166,7 +170,7 @@ def test_markers_identify_every_visible_target_at_the_smallest_scale(tmp_path):
     cfg = tiny_config(distance_m=45.0, principal_point_mm=(0.0, 0.0), x=(0, 1, 1), z=(0, 0, 2),
                       station_xz=(0.6, 0.0), format_mm=(12.0, 6.0), spp=4)  # fmt: skip
     _, _, res = _render(cfg, "auto")
-    img8 = R.display_png(res.image)
+    img8 = display_png(res.image)
     dictionary = cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_5X5_1000)
     detector = cv2.aruco.ArucoDetector(dictionary, cv2.aruco.DetectorParameters())
     _corners, ids, _rej = detector.detectMarkers(img8)
@@ -178,14 +182,15 @@ def test_markers_identify_every_visible_target_at_the_smallest_scale(tmp_path):
 
 
 def test_distortion_round_trip():
+    from pipeline.camera.model import distort_film_mm, undistort_film_mm
     from pipeline.config import Distortion
 
     d = Distortion(k1=3e-7, k2=-3e-11, k3=1e-15, p1=2e-6, p2=-1e-6)  # ~0.2 mm at the P-31 corner
     rng = np.random.default_rng(0)
     x, z = rng.uniform(-58, 58, 1000), rng.uniform(-58, 58, 1000)  # the whole P-31 film, mm
-    xd, zd = R.distort_film_mm(x, z, d)
+    xd, zd = distort_film_mm(x, z, d)
     assert np.abs(np.hypot(xd - x, zd - z)).max() > 0.05  # a distortion worth several pixels
-    xu, zu = R.undistort_film_mm(xd, zd, d)
+    xu, zu = undistort_film_mm(xd, zd, d)
     assert np.abs(xu - x).max() < 1e-9 and np.abs(zu - z).max() < 1e-9
 
 
@@ -198,7 +203,7 @@ def test_distorted_camera_centroids_match_distorted_projection(tmp_path):
     from pipeline.config import parse_config
 
     cfg = parse_config(cfg_data)
-    renderer = R.Renderer(cfg)
+    renderer = Renderer(cfg)
     if renderer.variant == "scalar_rgb":
         with pytest.raises(Exception, match="JIT tracer only"):
             renderer.render(case_exposures(cfg, cfg.cases[0])[0], np.random.SeedSequence(0))
@@ -207,8 +212,8 @@ def test_distorted_camera_centroids_match_distorted_projection(tmp_path):
     res = renderer.render(exposure, np.random.SeedSequence(0))
     vis = res.truth["visible"]
     uv = np.column_stack([res.truth["u_px"], res.truth["v_px"]])[vis]
-    film = R.film_geometry(exposure.camera, exposure.coverage_mm)
-    film_mm, _ = project_film_mm(exposure, renderer.obj.points_m)
+    film = exposure.camera
+    film_mm, _ = exposure.project_film_mm(renderer.obj.points_m)
     pinhole = film.pixel_from_film(film_mm)[vis]
     assert np.abs(uv - pinhole).max() > 0.5, "the test needs a distortion that matters"
     err = disc_centroids_px(res.image, uv, 10.0) - uv
@@ -223,8 +228,8 @@ def test_rim_pixels_are_every_partly_covered_disc_pixel_and_take_the_edge_sample
     radius_px = 10.0
     plain_cfg = tiny_config(spp=4, render={"edge_spp": 0})
     renderer, exposure, plain = _render(plain_cfg, "auto", seed=3)
-    film = R.film_geometry(exposure.camera, exposure.coverage_mm)
-    rim = R.disc_rim_pixels(renderer.obj, exposure, film, renderer.layout)
+    film = exposure.camera
+    rim = disc_rim_pixels(renderer.obj, exposure, renderer.layout)
     vis = plain.truth["visible"]
     uv = np.column_stack([plain.truth["u_px"], plain.truth["v_px"]])[vis]
     vv, uu = np.mgrid[0 : film.height_px, 0 : film.width_px]

@@ -12,17 +12,22 @@ import numpy as np
 import pytest
 import yaml
 
-from pipeline import render as R
-from pipeline.config import SensorConfig, parse_config
+from pipeline.camera.exposure import case_exposures
+from pipeline.camera.model import CameraModel
+from pipeline.config import SensorConfig, load_config, parse_config
 from pipeline.errors import ConfigError
-from pipeline.geometry import case_exposures
-from pipeline.sensor import apply_sensor, sensor_variance
+from pipeline.imaging.exr import read_exr, write_exr
+from pipeline.imaging.render import cache, tracer
+from pipeline.imaging.render.renderer import Renderer, check_camera
+from pipeline.imaging.render.truth import disc_rim_pixels
+from pipeline.imaging.sensor import apply_sensor, sensor_variance
+from pipeline.stages import render as render_stage
 
 from .render_helpers import REPO, disc_centroids_px, dump_on_failure, tiny_config
 
 
 def _render(cfg, seed=0, roi=None, variant=None):
-    renderer = R.Renderer(cfg, variant=variant)
+    renderer = Renderer(cfg, variant=variant)
     exposure = case_exposures(cfg, cfg.cases[0])[0]
     return renderer, renderer.render(exposure, np.random.SeedSequence(seed), roi=roi)
 
@@ -65,8 +70,8 @@ def test_exr_round_trip_is_bitwise_and_writes_are_atomic(tmp_path, monkeypatch):
     rng = np.random.default_rng(0)
     img = rng.random((37, 53), dtype=np.float32)
     path = tmp_path / "image.exr"
-    R.write_exr(path, img)
-    back = R.read_exr(path)
+    write_exr(path, img)
+    back = read_exr(path)
     assert back.dtype == np.float32 and np.array_equal(back, img)
 
     import OpenEXR
@@ -93,9 +98,9 @@ def test_exr_round_trip_is_bitwise_and_writes_are_atomic(tmp_path, monkeypatch):
     failing_file = KilledMidWrite
     monkeypatch.setattr(OpenEXR, "File", failing_file)
     with pytest.raises(Boom):
-        R.write_exr(path, np.zeros((5, 5), dtype=np.float32))
+        write_exr(path, np.zeros((5, 5), dtype=np.float32))
     monkeypatch.undo()
-    assert np.array_equal(R.read_exr(path), img), "the old file must survive a failed write"
+    assert np.array_equal(read_exr(path), img), "the old file must survive a failed write"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["image.exr"], "no temporary file may be left"
 
 
@@ -151,24 +156,24 @@ def test_sensor_change_reapplies_the_sensor_without_tracing(tmp_path):
     def get(config):
         def factory():
             made.append(1)
-            return R.Renderer(config)
+            return Renderer(config)
 
         return factory
 
-    variant = R.Renderer(ideal).variant
-    assert R.update_exposure(folder, ideal, 0, 0, exposure, variant, False, get(ideal)) == "rendered"
-    clean = R.read_exr(folder / "image.exr")
+    variant = Renderer(ideal).variant
+    assert cache.update_exposure(folder, ideal, 0, 0, exposure, variant, False, get(ideal)) == "rendered"
+    clean = read_exr(folder / "image.exr")
     assert not (folder / "linear.exr").exists()  # the ideal sensor's image is the linear render itself
-    assert R.update_exposure(folder, noisy, 0, 0, exposure, variant, False, get(noisy)) == "sensor"
+    assert cache.update_exposure(folder, noisy, 0, 0, exposure, variant, False, get(noisy)) == "sensor"
     assert len(made) == 1, "a sensor change must not trace again"
-    assert np.array_equal(R.read_exr(folder / "linear.exr"), clean)
+    assert np.array_equal(read_exr(folder / "linear.exr"), clean)
     again = tmp_path / "b"
-    assert R.update_exposure(again, noisy, 0, 0, exposure, variant, False, get(noisy)) == "rendered"
-    assert np.array_equal(R.read_exr(folder / "image.exr"), R.read_exr(again / "image.exr"))
-    assert R.update_exposure(folder, noisy, 0, 0, exposure, variant, False, get(noisy)) == "current"
+    assert cache.update_exposure(again, noisy, 0, 0, exposure, variant, False, get(noisy)) == "rendered"
+    assert np.array_equal(read_exr(folder / "image.exr"), read_exr(again / "image.exr"))
+    assert cache.update_exposure(folder, noisy, 0, 0, exposure, variant, False, get(noisy)) == "current"
     # and back: the noise-free image is restored from linear.exr
-    assert R.update_exposure(folder, ideal, 0, 0, exposure, variant, False, get(ideal)) == "sensor"
-    assert np.array_equal(R.read_exr(folder / "image.exr"), clean)
+    assert cache.update_exposure(folder, ideal, 0, 0, exposure, variant, False, get(ideal)) == "sensor"
+    assert np.array_equal(read_exr(folder / "image.exr"), clean)
     assert len(made) == 2
 
 
@@ -179,17 +184,17 @@ def test_adaptive_base_pass_is_bitwise_a_full_pass_at_spp(planes):
     Tilted camera; three planes so that near plates occlude far ones (the slivers that need the outlines)."""
     cfg = tiny_config(spp=4, planes=planes, x=(0, 3, 1), rotation_deg=(0.3, 0.4, 5.0), station_xz=(1.3, 0.7),
                       render={"edge_spp": 64})  # fmt: skip
-    renderer = R.Renderer(cfg)
+    renderer = Renderer(cfg)
     if renderer.variant == "scalar_rgb":
         pytest.skip("the scalar fallback renders through mi.render")
     exposure = case_exposures(cfg, cfg.cases[0])[0]
-    film = R.film_geometry(exposure.camera, exposure.coverage_mm)
-    image, _, samples = renderer.render_linear(exposure, film, 99)
-    scene, _ = renderer.aim(exposure, film)
+    film = exposure.camera
+    image, _, samples = renderer.render_linear(exposure, 99)
+    scene, _ = renderer.aim(exposure)
     every = np.arange(film.width_px * film.height_px, dtype=np.uint32)
-    full = renderer.trace_pixels(scene, film, every, 99, 4)
-    rim = renderer._rim_pixels(exposure, film, None)
-    full[rim] = renderer.trace_pixels(scene, film, rim, 99 ^ R.EDGE_SEED_SALT, 64)
+    full = renderer.trace_pixels(scene, every, 99, 4)
+    rim = renderer._rim_pixels(exposure, None)
+    full[rim] = renderer.trace_pixels(scene, rim, 99 ^ tracer.EDGE_SEED_SALT, 64)
     # a scene in view: ~4 % of the pixels lit, ~500-800 rim pixels (three planes: one occlusion sliver that only
     # the plate outlines catch, measured)
     assert (full > 0).mean() > 0.02 and rim.size > 300
@@ -204,16 +209,15 @@ def test_realisations_trace_the_rim_pixels_again_and_nothing_else(tmp_path):
     cfg = tiny_config(spp=4, render={"edge_spp": 64})
     exposure = case_exposures(cfg, cfg.cases[0])[0]
     folder = tmp_path / "station1"
-    get = R.LazyRenderer(cfg)
+    get = cache.LazyRenderer(cfg)
     renderer = get()
-    assert R.update_exposure(folder, cfg, 0, 0, exposure, renderer.variant, False, get) == "rendered"
-    rendered = R.read_exr(folder / "image.exr").reshape(-1)
-    film = R.film_geometry(exposure.camera, exposure.coverage_mm)
+    assert cache.update_exposure(folder, cfg, 0, 0, exposure, renderer.variant, False, get) == "rendered"
+    rendered = read_exr(folder / "image.exr").reshape(-1)
     rim = np.zeros(rendered.size, dtype=bool)
-    rim[R.disc_rim_pixels(renderer.obj, exposure, film, renderer.layout)] = True
-    one, seconds = R.realisation_image(folder, cfg, 0, 0, 1, get)
-    again, _ = R.realisation_image(folder, cfg, 0, 0, 1, get)
-    two, _ = R.realisation_image(folder, cfg, 0, 0, 2, get)
+    rim[disc_rim_pixels(renderer.obj, exposure, renderer.layout)] = True
+    one, seconds = cache.realisation_image(folder, cfg, 0, 0, 1, get)
+    again, _ = cache.realisation_image(folder, cfg, 0, 0, 1, get)
+    two, _ = cache.realisation_image(folder, cfg, 0, 0, 2, get)
     one, two = one.reshape(-1), two.reshape(-1)
     assert seconds > 0 and np.array_equal(one, again.reshape(-1))
     assert np.array_equal(one[~rim], rendered[~rim]) and np.array_equal(two[~rim], rendered[~rim])
@@ -238,18 +242,18 @@ def test_config_errors_say_what_and_how_to_fix():
     cfg_data["cameras"] = {"P-31": {"preset": "P-31", "distortion": {"k1": 1e-5}}}
     cfg = parse_config(cfg_data)
     with pytest.raises(ConfigError, match="rendered by the JIT tracer only"):
-        R.check_camera(cfg.camera("P-31"), "scalar_rgb")
-    R.check_camera(cfg.camera("P-31"), "llvm_ad_rgb")
+        check_camera(CameraModel.of(cfg.camera("P-31")), "scalar_rgb")
+    check_camera(CameraModel.of(cfg.camera("P-31")), "llvm_ad_rgb")
 
 
 _FALLBACK_SCRIPT = """
 import sys, numpy as np
 sys.path.insert(0, sys.argv[1])
 from tests.render_helpers import tiny_config
-from pipeline import render as R
-from pipeline.geometry import case_exposures
+from pipeline.camera.exposure import case_exposures
+from pipeline.imaging.render.renderer import Renderer
 cfg = tiny_config(spp=4)
-r = R.Renderer(cfg)
+r = Renderer(cfg)
 res = r.render(case_exposures(cfg, cfg.cases[0])[0], np.random.SeedSequence(0))
 print("VARIANT", r.variant, "VISIBLE", int(res.truth["visible"].sum()), "MAX", float(res.image.max()))
 """
@@ -283,31 +287,31 @@ def test_stage_writes_run_folder_reuses_and_overwrites(tmp_path):
     cfg = tiny_config(spp=4)
     cfg_path.write_text(yaml.safe_dump(cfg.model_dump(mode="json")))
     out = tmp_path / "run"
-    R.main(cfg_path, out, show_progress=False)
+    render_stage.main(load_config(cfg_path), out, show_progress=False)
     folder = out / "cases" / "t" / "station1"
     names = sorted(p.name for p in folder.iterdir())
     assert names == ["image.exr", "image.png", "render.json", "truth.csv"]
     header = (folder / "truth.csv").read_text().splitlines()[0].split(",")
     assert header[:8] == ["target_id", "plane", "X_m", "Y_m", "Z_m", "u_px", "v_px", "visible"]
-    img = R.read_exr(folder / "image.exr")
+    img = read_exr(folder / "image.exr")
     assert img.shape == (320, 400) and img.dtype == np.float32
     stamp = json.loads((folder / "render.json").read_text())
     mtime = (folder / "image.exr").stat().st_mtime_ns
 
-    R.main(cfg_path, out, show_progress=False)  # same inputs: reused
+    render_stage.main(load_config(cfg_path), out, show_progress=False)  # same inputs: reused
     assert (folder / "image.exr").stat().st_mtime_ns == mtime
-    R.main(cfg_path, out, overwrite=True, show_progress=False)  # forced
+    render_stage.main(load_config(cfg_path), out, overwrite=True, show_progress=False)  # forced
     assert (folder / "image.exr").stat().st_mtime_ns != mtime
-    assert np.array_equal(R.read_exr(folder / "image.exr"), img)  # and bitwise the same pixels
+    assert np.array_equal(read_exr(folder / "image.exr"), img)  # and bitwise the same pixels
 
     changed = cfg.model_dump(mode="json")
     changed["render"]["seed"] = 5
     cfg_path.write_text(yaml.safe_dump(changed))
-    R.main(cfg_path, out, show_progress=False)  # a pixel-affecting change: re-rendered
+    render_stage.main(load_config(cfg_path), out, show_progress=False)  # a pixel-affecting change: re-rendered
     assert json.loads((folder / "render.json").read_text())["hash"] != stamp["hash"]
 
     (folder / "render.json").unlink()  # what a render killed before its stamp leaves behind
-    R.main(cfg_path, out, show_progress=False)
+    render_stage.main(load_config(cfg_path), out, show_progress=False)
     assert (folder / "render.json").is_file()
     assert not [p for p in out.rglob("*.tmp*")]
 
@@ -331,4 +335,5 @@ def test_cli_render_subcommand(tmp_path):
     assert proc.returncode == 0, proc.stderr
     assert (tmp_path / "run" / "cases" / "t" / "station2" / "roi_windows.csv").is_file()
     bad = subprocess.run(cmd[:5] + ["--case", "nope", "--quiet"], env=env, capture_output=True, text=True, timeout=600)
-    assert bad.returncode == 2 and "expected case names" in bad.stderr
+    assert bad.returncode == 2 and "--case: expected names of the config's cases (t)" in bad.stderr
+    assert "found ['nope']" in bad.stderr and "fix:" in bad.stderr

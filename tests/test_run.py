@@ -16,6 +16,9 @@ import numpy as np
 import pytest
 import yaml
 
+from pipeline.config import load_config
+from pipeline.detect.bound import crlb_of
+
 from .conftest import REPO
 
 QUICK = REPO / "configs" / "quick.yaml"
@@ -23,7 +26,8 @@ QUICK = REPO / "configs" / "quick.yaml"
 TINY = {
     "name": "tiny",
     "simulation": {"trials": 200, "seed": 1},
-    "compare": {"comparator_repetitions": 3},
+    # two image-mode realisations: `auto` asks for 48 of one case here, which tests nothing more (and took minutes)
+    "compare": {"comparator_repetitions": 3, "image_repetitions": 2},
     "cameras": {"small": {"principal_distance_mm": 64, "format_mm": [36, 24], "pixel_pitch_um": 30}},
     "cases": [
         {"name": "good", "camera": "small",
@@ -90,6 +94,7 @@ def _alive(pids: set[int]) -> set[int]:
     return alive
 
 
+@pytest.mark.slow
 def test_sigterm_stops_the_workers_too(tmp_path):
     config = tmp_path / "tiny.yaml"
     config.write_text(yaml.safe_dump(TINY))
@@ -110,6 +115,7 @@ def test_sigterm_stops_the_workers_too(tmp_path):
     assert not _alive(workers), f"workers {_alive(workers)} outlived the run"
 
 
+@pytest.mark.slow
 def test_resume_after_a_killed_run_keeps_the_finished_renders(quick_run):
     out, renders = quick_run
     for path, mtime in renders.items():
@@ -117,6 +123,7 @@ def test_resume_after_a_killed_run_keeps_the_finished_renders(quick_run):
     assert not list(out.rglob("*.tmp*")), "a killed write left a temporary file"
 
 
+@pytest.mark.slow
 def test_quick_run_end_to_end(quick_run):
     out, _ = quick_run
     rows = {r["case"]: r for r in _rows(out / "comparison.csv")}
@@ -148,25 +155,38 @@ def test_quick_run_end_to_end(quick_run):
             assert float(r[f"comparator_ratio_simulation_{a}"]) == pytest.approx(1.0, abs=tolerance), (name, a)
             assert np.isfinite(float(r[f"measured_{a}_mm"]))
         assert int(r["comparator_repetitions"]) == 10
-        # image mode: the config's two realisations, their shared share estimated and in [0, 1] (realisation 1 was
-        # once a copy of realisation 0: same seed key). Each traces its rim pixels anew, so they share only the
-        # detector's deterministic residue: rho ~0, estimated with a standard error of 0.12-0.25 from 70 / 21
-        # points (measured 0.11 and 0.00)
-        assert int(r["repetitions"]) == 2 and 0.0 <= float(r["repetition_correlation"]) <= 0.6
-        for a in "XYZ":
-            assert 0.0 <= float(r[f"p_{a}"]) <= 1.0 and 0.0 <= float(r[f"comparator_p_{a}"]) <= 1.0
+        # image mode: the config's two realisations and their shared share of the noise (realisation 1 was once a
+        # copy of realisation 0, same seed key: rho = 1). Each traces its rim pixels anew, so they share only the
+        # detector's deterministic residue: rho ~0. At rho = 0 the one-way ANOVA estimate from K = 2 repetitions of
+        # n points has a standard error of 1 / sqrt(n - 1) (0.12 and 0.22 for the 70 / 21 points of these cases;
+        # measured 0.11 and 0.00): within 3 of them
+        assert int(r["repetitions"]) == 2
+        n_points = int(r["n_measured"])
+        assert float(r["repetition_correlation"]) <= 3 / math.sqrt(n_points - 1), (name, n_points)
+        # each p-value and its interval come from the same distribution: p >= 0.05 exactly when the ratio lies
+        # inside the 95 % interval (the comparator verdict above is "consistent", so all its p-values are >= 0.05)
+        for prefix in ("", "comparator_"):
+            for a in "XYZ":
+                ratio = float(r[f"{prefix}ratio_covariance_{a}"])
+                inside = float(r[f"{prefix}ratio_lo_{a}"]) <= ratio <= float(r[f"{prefix}ratio_hi_{a}"])
+                assert (float(r[f"{prefix}p_{a}"]) >= 0.05) == inside, (name, prefix, a)
     rep0 = (out / "cases" / "7" / "station1" / "detections.csv").read_text()
     assert rep0 != (out / "cases" / "7" / "station1" / "detections_rep1.csv").read_text()
     # the detector's precision per exposure, from the run's own detections (no second detection)
     summary = _rows(out / "detect_summary.csv")
     assert len(summary) == 4 and all(s["error"] == "" for s in summary)
+    bound_of = crlb_of(load_config(QUICK))  # per-axis bound of a disc of a given radius in these images
     num = den = 0.0
     for s in summary:
         assert s["n_found"] == s["n_visible"] and s["n_misidentified"] == "0" and s["n_false"] == "0"
         n, ratio, crlb = int(s["n_found"]), float(s["rms_over_crlb"]), float(s["crlb_px"])
+        # the image's bound is the RMS of its targets' bounds, which shrink as the disc grows: it lies between
+        # the bounds of its largest and its smallest detected disc (1e-6: the CSV's 6 decimals)
+        radii = [float(d["radius_px"]) for d in _rows(out / "cases" / s["case"] / s["exposure"] / "detections.csv")]
+        assert bound_of(max(radii)) - 1e-6 <= crlb <= bound_of(min(radii)) + 1e-6, (s["case"], s["exposure"])
         # one image's RMS over 2n coordinates has a relative standard error of 1 / sqrt(4n) (11 % for the
         # 19 targets of case 17 station 1): each image within 3 of them of the 1.5 done-when line ...
-        assert 0 < crlb and ratio <= 1.5 * (1 + 3 / math.sqrt(4 * n))
+        assert ratio <= 1.5 * (1 + 3 / math.sqrt(4 * n))
         num, den = num + n * (ratio * crlb) ** 2, den + n * crlb**2
     # ... and all 209 targets together (SE 3.5 %) within 1.5 x the bound (measured 1.27)
     assert math.sqrt(num / den) <= 1.5
@@ -187,6 +207,7 @@ def _chromium() -> str | None:
     return shutil.which("chromium") or shutil.which("chromium-browser")
 
 
+@pytest.mark.slow
 def test_html_report_opens_in_headless_chromium(quick_run, tmp_path):
     browser = _chromium()
     if browser is None:
@@ -220,43 +241,56 @@ def tiny_config(tmp_path_factory) -> Path:
     return path
 
 
-def test_a_failing_case_does_not_stop_the_others(tiny_config, tmp_path):
-    from pipeline import run
+@pytest.fixture(scope="module")
+def tiny_run(tiny_config, tmp_path_factory) -> Path:
+    """The tiny config run in local processes (its good case is compared with a Dask run below)."""
+    from pipeline.stages import run
 
-    out = run.main(tiny_config, tmp_path / "run", show_progress=False)
+    return run.main(load_config(tiny_config), tmp_path_factory.mktemp("tiny-run") / "run", show_progress=False)
+
+
+@pytest.mark.slow
+def test_a_failing_case_does_not_stop_the_others(tiny_run):
+    out = tiny_run
     rows = {r["case"]: r for r in _rows(out / "comparison.csv")}
-    assert rows["good"]["status"] == "ok" and float(rows["good"]["measured_X_mm"]) > 0
+    assert rows["good"]["status"] == "ok"
+    # the good case measured what its prediction says: the image-mode ratio inside its 95 % interval on every axis
+    # (fixed seeds: deterministic; measured 0.70 / 0.70 / 0.65 in [0.53, 1.73] / [0.60, 1.66] for its 8 points)
+    for a in "XYZ":
+        ratio = float(rows["good"][f"ratio_covariance_{a}"])
+        assert float(rows["good"][f"ratio_lo_{a}"]) <= ratio <= float(rows["good"][f"ratio_hi_{a}"]), a
     assert rows["blind"]["status"] == "failed"
     assert "expected targets detected on both photos, found 0" in rows["blind"]["error"]
     assert "Traceback" in (out / "cases" / "blind" / "error.txt").read_text()
     assert "## Failed cases" in (out / "report.md").read_text()
 
 
-def test_dask_local_cluster(tiny_config, tmp_path):
+@pytest.mark.slow
+def test_dask_local_cluster(tiny_config, tiny_run, tmp_path):
     from distributed import LocalCluster
 
-    from pipeline import run
+    from pipeline.stages import run
 
     data = yaml.safe_load(tiny_config.read_text())
     data["cases"] = data["cases"][:1]
     cfg = tmp_path / "one.yaml"
     cfg.write_text(yaml.safe_dump(data))
     with LocalCluster(n_workers=1, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
-        out = run.main(cfg, tmp_path / "run", scheduler=cluster.scheduler_address, show_progress=False)
+        out = run.main(load_config(cfg), tmp_path / "run", scheduler=cluster.scheduler_address, show_progress=False)
     (row,) = _rows(out / "comparison.csv")
     assert row["status"] == "ok" and int(row["n_measured"]) >= 2
-    local = run.main(cfg, tmp_path / "local", show_progress=False)
-    (again,) = _rows(local / "comparison.csv")
-    # same config, same numbers, whichever executor ran the case
-    assert {k: v for k, v in row.items()} == {k: v for k, v in again.items()}
+    (again,) = [r for r in _rows(tiny_run / "comparison.csv") if r["case"] == "good"]
+    # the same case (same index, hence the same seeds), the same numbers, whichever executor ran it and whatever
+    # other case shared its run (the local run of the whole tiny config)
+    assert row == again
 
 
 def test_a_run_folder_of_another_config_is_refused(tiny_config, tmp_path):
-    from pipeline import run
     from pipeline.errors import RunFolderError
+    from pipeline.stages import run
 
     out = tmp_path / "run"
     out.mkdir()
     (out / "config.resolved.yaml").write_text(json.dumps({"name": "other"}))
     with pytest.raises(RunFolderError, match="holds a run of another config.*--overwrite"):
-        run.main(tiny_config, out, show_progress=False)
+        run.main(load_config(tiny_config), out, show_progress=False)

@@ -3,11 +3,14 @@
 import numpy as np
 import pytest
 
-from pipeline import compare
-from pipeline.accuracy import intersection_covariance_m2
+from pipeline.accuracy.covariance import intersection_covariance_m2
+from pipeline.adjustment.intersection import intersect_lsq, normal_case
+from pipeline.camera.exposure import Exposure, case_exposures
+from pipeline.compare import modes
+from pipeline.compare import statistics as compare
 from pipeline.config import CameraConfig, StationConfig
-from pipeline.geometry import Exposure, film_jacobian_mm_per_m, project_film_mm
-from pipeline.triangulate import intersect_lsq, normal_case
+from pipeline.testfield.grid import build_test_object
+from pipeline.testfield.visibility import stereo_view
 
 CAM = CameraConfig(name="t", principal_distance_mm=64.0, format_mm=(80.0, 80.0))
 
@@ -24,7 +27,7 @@ def _pair(rotated=False):
 def test_normal_case_equations_and_lsq_agree_without_noise():
     e1, e2 = _pair()
     pts = np.random.default_rng(0).uniform([0, 0, 0], [2, 3, 6], (30, 3))
-    f1, f2 = project_film_mm(e1, pts)[0], project_film_mm(e2, pts)[0]
+    f1, f2 = e1.project_film_mm(pts)[0], e2.project_film_mm(pts)[0]
     np.testing.assert_allclose(normal_case(e1, e2, f1, f2), pts, atol=1e-9)
     lsq = intersect_lsq([e1, e2], np.stack([f1, f2], axis=1))
     np.testing.assert_allclose(lsq.points_m, pts, atol=1e-9)
@@ -36,12 +39,12 @@ def test_lsq_covariance_and_residual_sigma_under_noise():
     rng = np.random.default_rng(1)
     pts = rng.uniform([0, 0, 0], [3, 2, 4], (400, 3))
     sigma = 0.005
-    f = np.stack([project_film_mm(e1, pts)[0], project_film_mm(e2, pts)[0]], axis=1)
+    f = np.stack([e1.project_film_mm(pts)[0], e2.project_film_mm(pts)[0]], axis=1)
     noisy = f + sigma * rng.standard_normal(f.shape)
     lsq = intersect_lsq([e1, e2], noisy, sigma_mm=sigma)
     # the a-priori covariance at the solution: sigma^2 (A^T A)^-1 with A the Jacobian there
     at = lsq.points_m
-    expected = intersection_covariance_m2([film_jacobian_mm_per_m(e1, at), film_jacobian_mm_per_m(e2, at)], sigma)
+    expected = intersection_covariance_m2([e1.film_jacobian_mm_per_m(at), e2.film_jacobian_mm_per_m(at)], sigma)
     np.testing.assert_allclose(lsq.cov_m2, expected, rtol=1e-8)
     # 400 residual dof: the estimate's relative standard error is 1/sqrt(800) = 3.5 %; allow 4 of those
     assert compare.sigma_from_residuals_mm(lsq.residuals_mm, lsq.redundancy) == pytest.approx(sigma, rel=0.14)
@@ -103,8 +106,6 @@ def test_evaluate_on_synthetic_detections(paper_config):
     """Exact film coordinates plus N(0, 0.2 um) as a detector would give: the image sigma is recovered without
     truth, the measured accuracy matches the covariance prediction at that sigma, and the comparator mode
     recovers the paper's simulation."""
-    from pipeline.geometry import build_test_object, case_exposures, stereo_view
-
     obj = build_test_object(paper_config.test_object)
     i = 11  # case 12
     view = stereo_view(obj, *case_exposures(paper_config, paper_config.cases[i]))
@@ -112,18 +113,21 @@ def test_evaluate_on_synthetic_detections(paper_config):
     film = np.stack([view.film1_mm[ids], view.film2_mm[ids]], axis=1)
     rng = np.random.default_rng(0)
     obs = [(ids, film + 0.0002 * rng.standard_normal(film.shape)) for _ in range(4)]
-    sigma, nu_sigma = compare.residual_sigma_mm(paper_config, i, obs)
+    # the image sigma without truth: one redundant observation (the y-parallax) per point and repetition
+    e1, e2 = case_exposures(paper_config, paper_config.cases[i])
+    res = np.concatenate([intersect_lsq([e1, e2], f).residuals_mm for _, f in obs])
+    sigma, nu_sigma = compare.sigma_from_residuals_mm(res, redundancy=1), len(res)
     assert nu_sigma == 4 * len(ids)
     # 1912 residual dof: relative standard error 1.6 %; 4 of those
     assert sigma == pytest.approx(0.0002, rel=0.065)
-    img = compare.evaluate(paper_config, i, obj, obs, "image", None)
+    img = modes.evaluate(paper_config, i, obj, obs, "image", None)
     assert img.sigma_image_um == pytest.approx(sigma * 1e3, rel=1e-12)  # the same estimate, without truth
     assert img.repetition_correlation < 0.05  # independent realisations (SE of the estimate ~0.02)
     assert img.verdict.words == "consistent"
     assert img.sigma_image_truth_um == pytest.approx(0.2, rel=0.03)
     np.testing.assert_allclose(img.measured_mm, img.measured_eq456_mm, rtol=1e-3)  # normal case: same estimator
-    comp = compare.comparator_observations(obs[0], 0.005, 10, np.random.SeedSequence(3))
-    res = compare.evaluate(paper_config, i, obj, comp, "comparator", float(np.hypot(0.005, sigma)))
+    comp = modes.comparator_observations(obs[0], 0.005, 10, np.random.SeedSequence(3))
+    res = modes.evaluate(paper_config, i, obj, comp, "comparator", float(np.hypot(0.005, sigma)))
     assert res.verdict.words == "consistent"
     np.testing.assert_allclose(res.measured_mm, res.predicted_mm["simulation"], rtol=0.05)
 
@@ -132,8 +136,6 @@ def test_repetitions_sharing_part_of_their_noise_count_for_less(paper_config):
     """Four realisations that share half of their error variance (as sensor realisations of one render share
     its residue): the shared fraction is recovered without truth from the residuals, and the degrees of
     freedom shrink to K / (1 + (K - 1) rho) = 1.6 repetitions' worth."""
-    from pipeline.geometry import build_test_object, case_exposures, stereo_view
-
     obj = build_test_object(paper_config.test_object)
     i = 11
     view = stereo_view(obj, *case_exposures(paper_config, paper_config.cases[i]))
@@ -142,10 +144,10 @@ def test_repetitions_sharing_part_of_their_noise_count_for_less(paper_config):
     rng = np.random.default_rng(4)
     shared = 0.0002 * rng.standard_normal(film.shape)
     obs = [(ids, film + shared + 0.0002 * rng.standard_normal(film.shape)) for _ in range(4)]
-    img = compare.evaluate(paper_config, i, obj, obs, "image", None)
+    img = modes.evaluate(paper_config, i, obj, obs, "image", None)
     # 478 points: the one-way ANOVA estimate has a standard error of ~0.03 here
     assert img.repetition_correlation == pytest.approx(0.5, abs=0.1)
-    alone = compare.evaluate(paper_config, i, obj, obs[:1], "image", None)
+    alone = modes.evaluate(paper_config, i, obj, obs[:1], "image", None)
     lo4, lo1 = img.verdict.lo, alone.verdict.lo
     k_eff = 4 / (1 + 3 * img.repetition_correlation)
     # the interval's width follows the effective count: ~1 / sqrt(nu), nu = k_eff x one repetition's
@@ -153,9 +155,9 @@ def test_repetitions_sharing_part_of_their_noise_count_for_less(paper_config):
 
 
 def test_markdown_to_html_is_self_contained():
-    from pipeline.report import markdown_to_html
+    from pipeline.report.html import markdown_to_html
 
     md = "# T\n\nsome **bold** text\n\n| a | b |\n|---|---|\n| 1 | 2 |\n\n- x\n- y\n\n![cap](figures/f.png)\n"
     page = markdown_to_html(md, {"f.png": b"\x89PNG fake"}, "t")
-    assert "<h1>T</h1>" in page and "<b>bold</b>" in page and "<td>1</td>" in page and "<li>y</li>" in page
+    assert "<h1>T</h1>" in page and "<strong>bold</strong>" in page and "<td>1</td>" in page and "<li>y</li>" in page
     assert 'src="data:image/png;base64,iVBORyBmYWtl"' in page and "figures/" not in page

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .targets import PlateLayout, marker_texture
+from ..testfield.plates import PlateLayout, marker_texture
 
 
 @dataclass(frozen=True)
@@ -214,17 +214,18 @@ def grid_of_plates(
     return (h, w), plates
 
 
-def exposure_plates(exposure, film, points_m: np.ndarray, depth_order: bool = True) -> list[PlateInstance]:
+def exposure_plates(exposure, points_m: np.ndarray, depth_order: bool = True) -> list[PlateInstance]:
     """The plates of targets at `points_m` (N, 3) (plates in planes Y = const facing +Y, a along +X, b along +Z)
-    as seen by `exposure` (geometry.Exposure) on `film` (anything with cx_px, cy_px, pitch_mm, e.g.
-    render.FilmGeometry): exact pinhole homographies, so rotated stations get true perspective. Ordered
+    as seen by `exposure` (camera.exposure.Exposure; its camera's pinhole part, distortion left out): exact
+    homographies, so rotated stations get true perspective. Ordered
     farthest first (when depth_order) so that nearer plates drawn later occlude farther ones; marker id = index.
 
     With camera coordinates p_c = R (P - C) and w = -y_c: u w = f x_c - cx y_c, v w = -f z_c - cy y_c
-    (f = c / pitch), the collinearity equations of geometry.py in OpenCV pixels."""
+    (f = c / pitch), the collinearity equations in OpenCV pixels."""
     r = exposure.cam_from_object
-    f = exposure.c_mm / film.pitch_mm
-    a = np.array([[f, -film.cx_px, 0.0], [0.0, -film.cy_px, -f], [0.0, -1.0, 0.0]])
+    cam = exposure.camera
+    f = cam.c_px
+    a = np.array([[f, -cam.cx_px, 0.0], [0.0, -cam.cy_px, -f], [0.0, -1.0, 0.0]])
     e_x, e_z = r @ np.array([1.0, 0.0, 0.0]), r @ np.array([0.0, 0.0, 1.0])
     plates, depth = [], []
     for i, p in enumerate(np.asarray(points_m, dtype=float)):

@@ -159,25 +159,6 @@ def integration_sigma_m(per_point_sigma: np.ndarray) -> np.ndarray:
     return np.sqrt(np.mean(per_point_sigma**2, axis=0))
 
 
-# --- rigorous least-squares covariance -----------------------------------------------------------------------
-
-
-def intersection_covariance_m2(jacobians_mm_per_m: list[np.ndarray], sigma_mm: float) -> np.ndarray:
-    """Covariance of the least-squares intersection of rays: sigma^2 (A^T A)^-1 per point.
-
-    jacobians_mm_per_m: one (N, 2, 3) array per photo, d(film x, z)/d(X, Y, Z). Returns (N, 3, 3) in m^2.
-    Any exterior orientation; in the normal case its diagonal equals equations 7-9 squared.
-    """
-    a = np.concatenate(jacobians_mm_per_m, axis=1)  # (N, 2k, 3)
-    normal = np.einsum("nki,nkj->nij", a, a)
-    return sigma_mm**2 * np.linalg.inv(normal)
-
-
-def rms_sigma_m(covariances_m2: np.ndarray) -> np.ndarray:
-    """(3,) RMS over points of the standard deviations in a stack of (N, 3, 3) covariances."""
-    return np.sqrt(np.mean(np.diagonal(covariances_m2, axis1=1, axis2=2), axis=0))
-
-
 # --- Monte Carlo simulation ----------------------------------------------------------------------------------
 
 

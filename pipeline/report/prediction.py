@@ -1,4 +1,5 @@
-"""Report stage: comparison tables as Markdown. Pure text generation; runfolder writes the files."""
+"""The predict report: every model beside the published figures, with the evidence for each difference.
+Pure text generation; the stages write the files."""
 
 from __future__ import annotations
 
@@ -6,22 +7,16 @@ import math
 
 import numpy as np
 
-from .accuracy import SQRT2
-from .config import AXES, Config
-from .predict import CaseResult
+from ..accuracy.abdel_aziz import SQRT2
+from ..accuracy.prediction import CaseResult
+from ..config import AXES, Config
+from .markdown import counts_text as _counts
+from .markdown import number as _f
 
 # Printed values are rounded to 0.1 mm (+-0.05 mm); 0.15 mm leaves 0.1 mm for the model itself.
 PAPER_TOLERANCE_MM = 0.15
 # Relative agreement asked of the simulation against the published Sim column.
 PAPER_SIM_REL = 0.10
-
-
-def _f(v: float, nd: int = 2) -> str:
-    return "–" if v is None or (isinstance(v, float) and math.isnan(v)) else f"{v:.{nd}f}"
-
-
-def _counts(n) -> str:
-    return "/".join(str(int(x)) for x in n) if n is not None else "–"
 
 
 def counts_match(r: CaseResult) -> bool:
@@ -177,6 +172,7 @@ def predict_markdown(config: Config, results: list[CaseResult]) -> str:
         )
         out.append("")
     out.extend(_summary(results))
+    out.extend(measurability_section(results))
     explained = [(r, _explain(config, r, i)) for i, r in enumerate(results)]
     explained = [(r, lines) for r, lines in explained if lines]
     plain_notes = [r for r in results if r.notes and r.published is None]
@@ -272,223 +268,31 @@ def _summary(results: list[CaseResult]) -> list[str]:
     return out
 
 
-# --- the closed loop: measured against predicted -------------------------------------------------------------
-
-
-def mode_columns(prefix: str, m) -> dict[str, object]:
-    """comparison.csv columns of one noise mode (ModeResult); prefix '' for image mode, 'comparator_' else."""
-    row: dict[str, object] = {
-        f"{prefix}n_measured": m.n_points,
-        f"{prefix}repetitions": m.repetitions,
-        f"{prefix}sigma_image_um": m.sigma_image_um,
-        f"{prefix}sigma_image_truth_um": m.sigma_image_truth_um,
-        f"{prefix}repetition_correlation": m.repetition_correlation,
-    }
-    for k, a in enumerate(AXES):
-        row[f"{prefix}measured_{a}_mm"] = float(m.measured_mm[k])
-    for k, a in enumerate(AXES):
-        row[f"{prefix}measured_eq456_{a}_mm"] = float(m.measured_eq456_mm[k])
-    for k, a in enumerate(AXES):
-        row[f"{prefix}predicted_covariance_{a}_mm"] = float(m.predicted_mm["covariance"][k])
-    for method, vals in m.predicted_mm.items():
-        for k, a in enumerate(AXES):
-            row[f"{prefix}ratio_{method}_{a}"] = float(m.measured_mm[k] / vals[k])
-    for k, a in enumerate(AXES):
-        row[f"{prefix}ratio_lo_{a}"] = float(m.verdict.lo[k])
-        row[f"{prefix}ratio_hi_{a}"] = float(m.verdict.hi[k])
-    for k, a in enumerate(AXES):
-        row[f"{prefix}p_{a}"] = float(m.verdict.p_value[k])
-    row[f"{prefix}verdict"] = m.verdict.words
-    return row
-
-
-MODE_TEXT = {
-    "image": "image mode: the detections as they are; predictions at the image σ estimated without truth from the "
-    "intersection residuals (y-parallaxes); interval from F(ν, ν_σ), its degrees of freedom scaled by the "
-    "repetitions' effective number K / (1 + (K − 1) ρ), ρ their shared share of the residual variance",
-    "comparator": "comparator mode: N(0, σ) added to the detected film coordinates (the paper's simulation through "
-    "real images); predictions at √(σ² + σ̂²), σ̂ the detector's own error; interval from χ²_ν",
-}
-
-
-# measured / predicted within 1 +- this on every axis is the acceptance line for a prediction that "told the truth"
-AGREEMENT = 0.15
-
-
-def _agreement(rows, mode: str) -> list[str]:
-    """A sentence: how many cases have measured / covariance within 1 +- AGREEMENT on all axes, the worst one,
-    and how wide the 95 % intervals were against that band (a band narrower than the interval decides nothing)."""
-    ratios = np.array([o.modes[mode].verdict.ratio for o in rows])
-    half = np.array([(o.modes[mode].verdict.hi - o.modes[mode].verdict.lo) / 2 for o in rows])
-    inside = np.all(np.abs(ratios - 1) <= AGREEMENT, axis=1)
-    worst = np.unravel_index(np.argmax(np.abs(ratios - 1)), ratios.shape)
-    text = (f"measured / covariance within [{1 - AGREEMENT:.2f}, {1 + AGREEMENT:.2f}] on all three axes: "
-            f"{int(inside.sum())} of {len(rows)} cases; farthest: case {rows[worst[0]].name} {AXES[worst[1]]} "
-            f"{ratios[worst]:.3f}; 95 % interval half-widths {half.min():.3f}–{half.max():.3f} (median "
-            f"{np.median(half):.3f})")  # fmt: skip
-    if mode == "image":
-        rho = np.array([o.modes[mode].repetition_correlation for o in rows])
-        text += f"; repetition correlation ρ median {np.median(rho):.2f}, up to {rho.max():.2f}"
-    outside = [f"{o.name} ({' / '.join(f'{x:.2f}' for x in r)})" for o, r, ok in zip(rows, ratios, inside) if not ok]
-    if outside:
-        text += "; outside: " + ", ".join(outside)
-    return [text + ".", ""]
-
-
-def _mode_table(outcomes, mode: str) -> list[str]:
-    rows = [o for o in outcomes if o.ok and mode in o.modes]
+def measurability_section(results: list[CaseResult]) -> list[str]:
+    """What the photographs can measure against the paper's covered count, per case and plane, each difference
+    with its reasons (testfield/visibility.py), and the covariance prediction over the measurable set."""
+    rows = [r for r in results if r.measurable is not None]
     if not rows:
         return []
-    out = [f"### {MODE_TEXT[mode]}", ""]
-    out.append(
-        "| case | points × reps | σ used (µm) | σ vs truth (µm) | measured X / Y / Z (mm) | covariance X / Y / Z (mm) "
-        "| measured / covariance | 95 % interval | p | verdict |"
-    )
-    out.append("|---|---|---|---|---|---|---|---|---|---|")
-    for o in rows:
-        m = o.modes[mode]
-        v = m.verdict
-        out.append(
-            f"| {o.name} | {m.n_points} × {m.repetitions} | {m.sigma_image_um:.3f} | {m.sigma_image_truth_um:.3f} | "
-            f"{' / '.join(_f(x, 3) for x in m.measured_mm)} | "
-            f"{' / '.join(_f(x, 3) for x in m.predicted_mm['covariance'])} | "
-            f"{' / '.join(_f(x, 3) for x in v.ratio)} | "
-            f"{' / '.join(f'{a:.2f}–{b:.2f}' for a, b in zip(v.lo, v.hi))} | "
-            f"{' / '.join(f'{x:.2g}' for x in v.p_value)} | {v.words} |"
-        )
-    out.append("")
-    if len(rows) >= 2:
-        from .compare import calibration
-
-        cal = calibration(np.array([o.modes[mode].verdict.p_value for o in rows]))
-        out.append(
-            f"All cases together (p = two-sided p-value of each ratio under its prediction): outside the 95 % "
-            f"interval X / Y / Z: {' / '.join(str(int(x)) for x in cal['outside'])} of {cal['cases']} cases "
-            f"({cal['expected']:.1f} expected by chance per axis; binomial tail p "
-            f"{' / '.join(f'{x:.2g}' for x in cal['p_outside'])}); uniformity of the p-values (Kolmogorov–Smirnov) "
-            f"p {' / '.join(f'{x:.2g}' for x in cal['p_uniform'])}. Small values here say the predictions are "
-            "off as a whole, not by the chance of one case."
-        )
-        out.append("")
-    out.extend(_agreement(rows, mode))
-    out.append("measured / predicted for every model (X / Y / Z):")
-    out.append("")
-    methods = list(rows[0].modes[mode].predicted_mm)
-    out.append("| case | " + " | ".join(methods) + " |")
-    out.append("|---" * (len(methods) + 1) + "|")
-    for o in rows:
-        m = o.modes[mode]
-        cells = [" / ".join(_f(m.measured_mm[k] / m.predicted_mm[meth][k], 3) for k in range(3)) for meth in methods]
-        out.append(f"| {o.name} | " + " | ".join(cells) + " |")
+    out = [
+        "## What the photographs can measure",
+        "",
+        "The paper counts a target when its centre lies in the covered film area of both photos. A photograph "
+        "measures it only when its disc (with the detector's fitting band) and its marker's quiet zone image "
+        "inside the sensor, the marker is large enough to decode and no nearer plate hides either: the set the "
+        "closed loop detects. Counts per plane, covered → measurable, and why the others are not measurable "
+        "(the first failed test, photo 1 then photo 2); σ over the measurable set from the rigorous covariance.",
+        "",
+        "| case | covered | measurable | not measurable, why | covariance σX / σY / σZ mm (measurable) |",
+        "|---|---|---|---|---|",
+    ]
+    for r in rows:
+        why = []
+        for reason, counts in (r.measurable_reasons or {}).items():
+            if counts.sum():
+                why.append(f"{reason} {_counts(counts)}")
+        sig = " / ".join(_f(x, 3) for x in r.measurable_covariance_mm)
+        out.append(f"| {r.name} | {_counts(r.n_per_plane)} | {_counts(r.measurable.n_per_plane)} | "
+                   f"{'; '.join(why) or '–'} | {sig} |")  # fmt: skip
     out.append("")
     return out
-
-
-def run_markdown(config: Config, outcomes, figure_names: list[tuple[str, str]]) -> str:
-    """The closed-loop report: Table 1 extended with measured columns, per-mode verdicts, failures, figures.
-
-    outcomes: run.CaseOutcome list; figure_names: (file name under figures/, caption).
-    """
-    ok = [o for o in outcomes if o.ok]
-    failed = [o for o in outcomes if not o.ok]
-    out = [f"# Measured against predicted accuracy: {config.name}", ""]
-    out.append(
-        f"{len(ok)} of {len(outcomes)} cases finished. Measured = RMS of triangulated (least-squares intersection) "
-        "minus true coordinates over the targets detected on both photos, pooled over repetitions. The 95 % "
-        "interval is where measured / predicted falls when the prediction is right."
-    )
-    out.append("")
-    if ok:
-        out.append("## Table 1 extended (σ in mm; predictions at the configured image σ)")
-        out.append("")
-        out.append("| case | camera | paper Sim X / Y / Z | simulation | covariance | measured (image) | "
-                   "measured (comparator) |")  # fmt: skip
-        out.append("|---|---|---|---|---|---|---|")
-        for o in ok:
-            p = o.prediction
-            pub = p.published
-            sim_pub = " / ".join(_f(v, 1) for v in pub.sim_mm) if pub is not None and pub.sim_mm else "–"
-            meas = {md: " / ".join(_f(x, 3) for x in o.modes[md].measured_mm) if md in o.modes else "–"
-                    for md in ("image", "comparator")}  # fmt: skip
-            out.append(
-                f"| {o.name} | {p.camera} | {sim_pub} | {' / '.join(_f(x) for x in p.sigma_mm['simulation'])} | "
-                f"{' / '.join(_f(x) for x in p.sigma_mm['covariance'])} | {meas['image']} | {meas['comparator']} |"
-            )
-        out.append("")
-        out.append("## Verdicts")
-        out.append("")
-        for mode in ("comparator", "image"):
-            out.extend(_mode_table(outcomes, mode))
-    if failed:
-        out.append("## Failed cases")
-        out.append("")
-        for o in failed:
-            out.append(f"- case {o.name}: {o.error}")
-        out.append("")
-    if figure_names:
-        out.append("## Figures")
-        out.append("")
-        for name, caption in figure_names:
-            out.append(f"![{caption}](figures/{name})")
-            out.append("")
-    return "\n".join(out).rstrip() + "\n"
-
-
-def markdown_to_html(markdown: str, images: dict[str, bytes], title: str) -> str:
-    """A self-contained HTML page from the report's Markdown subset (headings, tables, lists, paragraphs,
-    figures), with the figures inlined as data URIs so that the file can be mailed or archived alone."""
-    import base64
-    import html
-
-    def inline(text: str) -> str:
-        text = html.escape(text)
-        # **bold**
-        parts = text.split("**")
-        return "".join(f"<b>{p}</b>" if i % 2 else p for i, p in enumerate(parts))
-
-    body: list[str] = []
-    lines = markdown.splitlines()
-    i = 0
-    while i < len(lines):
-        line = lines[i]
-        if line.startswith("#"):
-            level = len(line) - len(line.lstrip("#"))
-            body.append(f"<h{level}>{inline(line[level:].strip())}</h{level}>")
-        elif line.startswith("|"):
-            rows = []
-            while i < len(lines) and lines[i].startswith("|"):
-                rows.append([c.strip() for c in lines[i].strip("|").split("|")])
-                i += 1
-            i -= 1
-            head, data = rows[0], [r for r in rows[2:]]
-            body.append("<table><thead><tr>" + "".join(f"<th>{inline(c)}</th>" for c in head) + "</tr></thead><tbody>")
-            body.extend("<tr>" + "".join(f"<td>{inline(c)}</td>" for c in r) + "</tr>" for r in data)
-            body.append("</tbody></table>")
-        elif line.startswith("- "):
-            items = []
-            while i < len(lines) and lines[i].startswith("- "):
-                items.append(lines[i][2:])
-                i += 1
-            i -= 1
-            body.append("<ul>" + "".join(f"<li>{inline(t)}</li>" for t in items) + "</ul>")
-        elif line.startswith("!["):
-            caption, _, target = line[2:].rpartition("](")
-            name = target.removesuffix(")").removeprefix("figures/")
-            data = base64.b64encode(images[name]).decode("ascii")
-            body.append(
-                f'<figure><img alt="{html.escape(caption)}" src="data:image/png;base64,{data}">'
-                f"<figcaption>{inline(caption)}</figcaption></figure>"
-            )
-        elif line.strip():
-            body.append(f"<p>{inline(line)}</p>")
-        i += 1
-    style = (
-        "body{font-family:system-ui,sans-serif;margin:2em;max-width:1400px;color:#222}"
-        "table{border-collapse:collapse;margin:1em 0;font-size:13px}"
-        "th,td{border:1px solid #ccc;padding:3px 7px;text-align:right}th{background:#f0f0f0}"
-        "td:first-child,th:first-child{text-align:left}img{max-width:100%}figcaption{font-size:13px;color:#555}"
-    )
-    return (
-        f'<!DOCTYPE html>\n<html lang="en"><head><meta charset="utf-8"><title>{html.escape(title)}</title>'
-        f"<style>{style}</style></head><body>\n" + "\n".join(body) + "\n</body></html>\n"
-    )

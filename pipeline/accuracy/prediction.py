@@ -1,21 +1,23 @@
-"""Predict stage: every accuracy model for every case of a config.
-
-`predict_case` / `predict` are pure (config in, results out); `main` is the thin wrapper that writes the run
-folder (comparison.csv, report.md, config.resolved.yaml, versions.json).
-"""
+"""Predictions: every accuracy model for every case of a config. Pure (config in, results out); the predict
+stage (stages/predict.py) writes them."""
 
 from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, replace
-from pathlib import Path
 
 import numpy as np
 
-from . import accuracy
-from .config import AXES, CaseConfig, Config, PublishedCase
-from .geometry import TestObject, build_test_object, case_exposures, film_jacobian_mm_per_m, is_normal_case, stereo_view
+from ..camera.exposure import case_exposures, is_normal_case
+from ..config import AXES, CaseConfig, Config, PublishedCase
+from ..detect.settings import DetectSettings
+from ..testfield.grid import TestObject, build_test_object
+from ..testfield.plates import plate_layout
+from ..testfield.visibility import StereoMeasurability, stereo_measurability, stereo_view
+from . import abdel_aziz as accuracy
+from .covariance import intersection_covariance_m2, rms_sigma_m
 
+DETECTOR = DetectSettings()  # whose margins decide what is measurable
 # Methods in the order they appear in comparison.csv and the report.
 METHODS = ("present", "proposed", "integration", "simulation", "covariance")
 
@@ -39,6 +41,11 @@ class CaseResult:
     # the proposed formulas re-evaluated with the paper's own inputs, to explain differences
     proposed_with_paper_counts_mm: np.ndarray | None = None
     proposed_with_paper_inputs_mm: np.ndarray | None = None
+    # what the photographs can measure (testfield.visibility: sensor bounds, marker footprint, occlusion), the
+    # set the closed loop detects; None when predicting for a given measured set
+    measurable: StereoMeasurability | None = None
+    measurable_covariance_mm: np.ndarray | None = None  # (3,) the rigorous prediction over the measurable set
+    measurable_reasons: dict[str, np.ndarray] | None = None  # visibility.REASONS -> (P,) targets failing for it
 
 
 def _nan3() -> np.ndarray:
@@ -70,18 +77,34 @@ def predict_case(
     """Every model for one case.
 
     sigma_mm: image sigma (default: the config's); measured: (N,) bool over the targets, to predict for the
-    points actually measured (e.g. detected on both photos) instead of every target inside both formats.
+    points actually measured (e.g. detected on both photos) instead of the paper's covered set (every target
+    centre inside both covered film areas). Without `measured`, the measurable set and its covariance
+    prediction are given as well.
     """
     e1, e2 = case_exposures(config, case)
     view = stereo_view(obj, e1, e2)
-    if measured is not None:
-        visible = view.visible & measured
-        view = replace(view, visible=visible, n_per_plane=np.bincount(obj.plane[visible], minlength=obj.n_planes))
     sigma_mm = config.image_sigma_mm if sigma_mm is None else sigma_mm
+    extra: dict = {}
+    if measured is not None:
+        # the paper's coverage test is centred on the principal point: with an offset it would drop detected
+        # targets near one edge, so the measured set is taken as it is
+        visible = np.asarray(measured, dtype=bool)
+        view = replace(view, visible=visible, n_per_plane=np.bincount(obj.plane[visible], minlength=obj.n_planes))
+    else:
+        meas = stereo_measurability(obj, e1, e2, plate_layout(config.test_object), DETECTOR.edge_margin_px,
+                                    DETECTOR.min_marker_side_px)  # fmt: skip
+        mpts = obj.points_m[meas.measurable]
+        mcov = np.full(3, np.nan)
+        if len(mpts):
+            jac = [e1.film_jacobian_mm_per_m(mpts), e2.film_jacobian_mm_per_m(mpts)]
+            mcov = rms_sigma_m(intersection_covariance_m2(jac, sigma_mm)) * 1e3
+        extra = {"measurable": meas, "measurable_covariance_mm": mcov,
+                 "measurable_reasons": meas.reason_counts(obj.plane, obj.n_planes)}  # fmt: skip
     c_mm = e1.c_mm
     notes: list[str] = []
     out = {m: _nan3() for m in METHODS}
-    common = dict(name=case.name, camera=case.camera, n_per_plane=view.n_per_plane, published=case.published)
+    common = dict(name=case.name, camera=case.camera, n_per_plane=view.n_per_plane, published=case.published,
+                  **extra)  # fmt: skip
     pts = obj.points_m[view.visible]
     if len(pts) == 0:
         notes.append("no target is inside the format on both photos; nothing to predict")
@@ -90,10 +113,8 @@ def predict_case(
             single_trial_rms_mm=None, centre_distance_m=float("nan"), coverage_m=None, notes=tuple(notes), **common,
         )  # fmt: skip
 
-    cov = accuracy.intersection_covariance_m2(
-        [film_jacobian_mm_per_m(e1, pts), film_jacobian_mm_per_m(e2, pts)], sigma_mm
-    )
-    out["covariance"] = accuracy.rms_sigma_m(cov) * 1e3
+    cov = intersection_covariance_m2([e1.film_jacobian_mm_per_m(pts), e2.film_jacobian_mm_per_m(pts)], sigma_mm)
+    out["covariance"] = rms_sigma_m(cov) * 1e3
 
     if not is_normal_case(e1, e2):
         notes.append(
@@ -209,23 +230,22 @@ def comparison_rows(results: list[CaseResult]) -> list[dict[str, object]]:
     return rows
 
 
-def main(
-    config_path: str | Path,
-    out_dir: str | Path | None = None,
-    overwrite: bool = False,
-    workers: int | None = None,
-    show_progress: bool = True,
-) -> Path:
-    """Run the predict stage on a config file and write the run folder. Returns the folder."""
-    from . import report, runfolder
-    from .config import load_config
-
-    config = load_config(config_path)
-    run_dir = runfolder.prepare(out_dir, stem=f"predict-{Path(config_path).stem}", overwrite=overwrite)
-    runfolder.write_inputs(run_dir, config)
-    with runfolder.progress_bar("predict", total=len(config.cases), enabled=show_progress) as advance:
-        results = predict(config, workers=workers, progress=advance)
-    rows = comparison_rows(results)
-    runfolder.write_csv(run_dir / "comparison.csv", rows)
-    runfolder.write_text(run_dir / "report.md", report.predict_markdown(config, results))
-    return run_dir
+def visibility_rows(results: list[CaseResult]) -> list[dict[str, object]]:
+    """visibility.csv: per case and plane the paper's covered count, the measurable count (what the closed
+    loop will detect), why the others are not measurable, and the covariance prediction over the measurable
+    set (on the case's first row)."""
+    rows = []
+    for r in results:
+        if r.measurable is None:
+            continue
+        n_planes = len(r.n_per_plane)
+        counts = r.measurable_reasons or {}
+        for k in range(n_planes):
+            row: dict[str, object] = {"case": r.name, "plane": k + 1, "n_covered": int(r.n_per_plane[k]),
+                                      "n_measurable": int(r.measurable.n_per_plane[k])}  # fmt: skip
+            for reason, c in counts.items():
+                row["n_" + reason.replace(" ", "_")] = int(c[k])
+            for a, v in zip(AXES, r.measurable_covariance_mm):
+                row[f"measurable_covariance_{a}_mm"] = float(v) if k == 0 else ""
+            rows.append(row)
+    return rows

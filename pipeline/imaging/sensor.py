@@ -18,7 +18,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from .config import SensorConfig
+from ..config import SensorConfig
 
 
 def full_scale(sensor: SensorConfig) -> float:

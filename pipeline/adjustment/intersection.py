@@ -1,4 +1,4 @@
-"""Triangulate stage: object points from film coordinates. Pure numpy, no I/O.
+"""Intersection: object points from the ideal film coordinates of k photos. Pure numpy, no I/O.
 
 Two estimators: the paper's normal-case equations 4-6 (`normal_case`) and the rigorous weighted least-squares
 intersection of the collinearity rays for any exterior orientation (`intersect_lsq`), each point with its
@@ -11,8 +11,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .accuracy import normal_case_intersection_m
-from .geometry import Exposure, film_jacobian_mm_per_m, project_film_mm
+from ..accuracy.abdel_aziz import normal_case_intersection_m
+from ..camera.exposure import Exposure
 
 
 @dataclass(frozen=True)
@@ -28,10 +28,9 @@ class Intersection:
 
 def _initial_midpoint(exposures: list[Exposure], film_mm: np.ndarray) -> np.ndarray:
     """(N, 3) midpoint of the closest approach of the rays of the first two photos."""
-    n = len(film_mm)
     dirs = []
     for j, e in enumerate(exposures[:2]):
-        d_cam = np.column_stack([film_mm[:, j, 0], np.full(n, -e.c_mm), film_mm[:, j, 1]])
+        d_cam = e.camera.camera_from_film(film_mm[:, j])
         dirs.append(d_cam @ e.cam_from_object)  # object_from_cam = cam_from_object.T, applied to rows
     p1, p2 = exposures[0].position_m, exposures[1].position_m
     d1, d2 = dirs
@@ -64,8 +63,8 @@ def intersect_lsq(
     pts = _initial_midpoint(exposures, film_mm)
 
     def linearise(p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        proj = np.concatenate([project_film_mm(e, p)[0] for e in exposures], axis=1)  # (N, 2k)
-        jac = np.concatenate([film_jacobian_mm_per_m(e, p) for e in exposures], axis=1)  # (N, 2k, 3)
+        proj = np.concatenate([e.project_film_mm(p)[0] for e in exposures], axis=1)  # (N, 2k)
+        jac = np.concatenate([e.film_jacobian_mm_per_m(p) for e in exposures], axis=1)  # (N, 2k, 3)
         return obs - proj, jac
 
     for _ in range(iterations):

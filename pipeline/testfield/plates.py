@@ -25,10 +25,10 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from .config import TestObjectConfig
-from .errors import ConfigError
+from ..config import TestObjectConfig
+from ..errors import ConfigError
 
-SCENE_FILE = Path(__file__).resolve().parent.parent / "scenes" / "three_plane.yaml"
+SCENE_FILE = Path(__file__).resolve().parents[2] / "scenes" / "three_plane.yaml"
 
 
 @lru_cache(maxsize=4)
@@ -165,56 +165,24 @@ def marker_atlas(layout: PlateLayout, ids: np.ndarray) -> tuple[np.ndarray, np.n
     return atlas, cell
 
 
-def occluders_on_target_plane(
-    centre_m: np.ndarray, plate_y_m: float, plate_min_xz_m: np.ndarray, plate_max_xz_m: np.ndarray, target_y_m: float
-) -> tuple[np.ndarray, np.ndarray]:
-    """Central projection from `centre_m` (3,) of axis-aligned rectangles on the plane Y = plate_y_m onto
-    the plane Y = target_y_m.
-
-    Between parallel planes the projection from a point is a homothety about that point, whatever the camera's
-    rotation, so a rectangle maps exactly to an axis-aligned rectangle. plate_min/max_xz_m: (M, 2) corners as
-    (X, Z). Returns the projected corners (M, 2), (M, 2).
-    """
-    s = (target_y_m - centre_m[1]) / (plate_y_m - centre_m[1])
-    c = centre_m[[0, 2]]
-    a = c + s * (plate_min_xz_m - c)
-    b = c + s * (plate_max_xz_m - c)
-    return np.minimum(a, b), np.maximum(a, b)
+# ------------------------------------------------------------------------------------- plate-frame geometry
 
 
-def occlusion(
-    centre_m: np.ndarray, points_m: np.ndarray, plane: np.ndarray, planes_y_m: np.ndarray, layout: PlateLayout
-) -> tuple[np.ndarray, np.ndarray]:
-    """Which targets are hidden, in part or whole, by a plate nearer to the projection centre.
+def disc_rim_m(layout: PlateLayout, n: int = 64) -> np.ndarray:
+    """(n, 2) plate-frame points (a, b) in m evenly spaced on the disc's rim."""
+    t = np.linspace(0, 2 * np.pi, n, endpoint=False)
+    return layout.disc_radius_m * np.column_stack([np.cos(t), np.sin(t)])
 
-    centre_m: (3,) projection centre; points_m: (N, 3) target points; plane: (N,) plane index. Exact for plates
-    in planes Y = const (see `occluders_on_target_plane`): the disc is hidden when the nearest point of a
-    projected occluding backing plate lies within its radius, the marker when a projected plate overlaps its
-    quiet-zone square. Returns disc_occluded (N,), marker_occluded (N,) bool.
-    """
-    n = len(points_m)
-    disc = np.zeros(n, dtype=bool)
-    marker = np.zeros(n, dtype=bool)
-    for p, y_target in enumerate(planes_y_m):
-        on = plane == p
-        if not on.any():
-            continue
-        txz = points_m[on][:, [0, 2]]
-        for q, y_plane in enumerate(planes_y_m):
-            y_occ = y_plane - layout.backing_offset_m  # the backing is the largest footprint of a plate
-            # an occluder lies strictly between the target and the projection centre
-            if q == p or not (y_occ - y_target) * (centre_m[1] - y_occ) > 0:
-                continue
-            oxz = points_m[plane == q][:, [0, 2]]
-            lo, hi = occluders_on_target_plane(
-                centre_m, y_occ, oxz + layout.plate_min_m, oxz + layout.plate_max_m, y_target
-            )
-            # (targets, occluders) pairs: nearest point of each projected rectangle to each disc centre
-            nearest = np.clip(txz[:, None, :], lo[None], hi[None])
-            dist = np.linalg.norm(nearest - txz[:, None, :], axis=2)
-            disc[np.flatnonzero(on)] |= (dist < layout.disc_radius_m).any(axis=1)
-            qmin = txz + layout.quiet_min_m
-            qmax = txz + layout.quiet_max_m
-            overlap = np.all((qmin[:, None] < hi[None]) & (lo[None] < qmax[:, None]), axis=2)
-            marker[np.flatnonzero(on)] |= overlap.any(axis=1)
-    return disc, marker
+
+def rect_ab(lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """(4, 2) corners of the plate-frame rectangle [lo, hi] (2,), counter-clockwise from lo."""
+    return np.array([[lo[0], lo[1]], [hi[0], lo[1]], [hi[0], hi[1]], [lo[0], hi[1]]])
+
+
+def plate_points_m(points_m: np.ndarray, ab_m: np.ndarray, dy_m: float = 0.0) -> np.ndarray:
+    """(N, K, 3) object points of plate offsets ab_m (K, 2) around each target (N, 3), dy_m along Y."""
+    out = np.repeat(points_m[:, None, :], len(ab_m), axis=1).copy()
+    out[:, :, 0] += ab_m[None, :, 0]
+    out[:, :, 2] += ab_m[None, :, 1]
+    out[:, :, 1] += dy_m
+    return out

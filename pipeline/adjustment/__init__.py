@@ -1,0 +1,1 @@
+"""Least-squares adjustment: intersection now; resection, orientation and the bundle build on it."""

@@ -1,0 +1,1 @@
+"""Camera model: interior orientation, lens distortion, pixel mapping and frame conventions (numpy, no I/O)."""

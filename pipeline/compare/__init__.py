@@ -1,0 +1,1 @@
+"""Measured against predicted accuracy: the statistics and the per-mode evaluation."""

@@ -1,0 +1,126 @@
+"""One noise mode of the closed loop: triangulate every repetition, measure against truth and judge the
+predictions (image mode: the detections; comparator mode: N(0, sigma) added to them)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..accuracy.prediction import case_seed, predict_case
+from ..adjustment.intersection import intersect_lsq, normal_case
+from ..camera.exposure import case_exposures, is_normal_case
+from .statistics import (
+    Verdict,
+    effective_dof,
+    judge,
+    repetition_correlation,
+    sigma_from_residuals_mm,
+    sigma_from_truth_mm,
+)
+
+
+@dataclass(frozen=True)
+class ModeResult:
+    """Measured against predicted accuracy for one case in one noise mode (sigmas in mm unless named).
+
+    measured_mm: (3,) RMS of LSQ-triangulated - true over points and repetitions; measured_eq456_mm: (3,) the
+    same through the paper's equations 4-6 (NaN outside the normal case); sigma_image_um: the image sigma the
+    predictions use; sigma_image_truth_um: the image error against truth; predicted_mm: method -> (3,);
+    verdict: against the rigorous covariance over the measured points; errors_mm: (N, 3) and ids: (N,) of the
+    first repetition, for figures.
+    """
+
+    mode: str
+    repetitions: int
+    n_points: int
+    measured_mm: np.ndarray
+    measured_eq456_mm: np.ndarray
+    sigma_image_um: float
+    sigma_image_truth_um: float
+    predicted_mm: dict[str, np.ndarray]
+    verdict: Verdict
+    errors_mm: np.ndarray
+    ids: np.ndarray
+    film_errors_um: np.ndarray  # (4N,) detected - true film coordinates of the first repetition
+    repetition_correlation: float = 0.0  # image mode: share of the error variance common to the repetitions
+
+
+Observation = tuple[np.ndarray, np.ndarray]  # ids (N,), film (N, 2, 2): (x, z) in mm on photo 1 and photo 2
+
+
+def evaluate(
+    config,
+    case_index: int,
+    obj,
+    observations: list[Observation],
+    mode: str,
+    sigma_predict_mm: float | None,
+    workers: int | None = None,
+) -> ModeResult:
+    """Triangulate every repetition, measure against truth and judge against every prediction at
+    `sigma_predict_mm` for the points measured in the first repetition. sigma_predict_mm None: estimate it
+    without truth from these intersections' residuals, and judge with the F interval for its degrees of
+    freedom; a number is taken as known."""
+    case = config.cases[case_index]
+    e1, e2 = case_exposures(config, case)
+    normal = is_normal_case(e1, e2)
+    err, err456, film_err, residuals, per_rep_var = [], [], [], [], []
+    for ids, film in observations:
+        truth = obj.points_m[ids]
+        lsq = intersect_lsq([e1, e2], film)
+        err.append(lsq.points_m - truth)
+        residuals.append(lsq.residuals_mm)
+        if normal:
+            err456.append(normal_case(e1, e2, film[:, 0], film[:, 1]) - truth)
+        true_film = np.stack([e1.project_film_mm(truth)[0], e2.project_film_mm(truth)[0]], axis=1)
+        film_err.append((film - true_film).ravel())
+        per_rep_var.append(np.einsum("nii->ni", lsq.cov_m2))  # unit weight: the dof do not depend on sigma
+    nu_sigma = None
+    k = len(observations)
+    k_eff = float(k)
+    rho = 0.0
+    if sigma_predict_mm is None:
+        res = np.concatenate(residuals)
+        sigma_predict_mm, nu_sigma = sigma_from_residuals_mm(res, redundancy=1), len(res)
+        # shared noise makes the repetitions worth fewer: scale every degree of freedom by K_eff / K
+        rho = repetition_correlation(residuals, [o[0] for o in observations])
+        k_eff = k / (1 + (k - 1) * rho)
+        nu_sigma = nu_sigma * k_eff / k
+    all_err = np.concatenate(err)
+    measured = np.sqrt(np.mean(all_err**2, axis=0)) * 1e3
+    measured456 = np.sqrt(np.mean(np.concatenate(err456) ** 2, axis=0)) * 1e3 if normal else np.full(3, np.nan)
+    ids0 = observations[0][0]
+    mask = np.zeros(len(obj.points_m), dtype=bool)
+    mask[ids0] = True
+    pred = predict_case(config, case, obj, case_seed(config, case_index), workers, sigma_mm=sigma_predict_mm,
+                        measured=mask)  # fmt: skip
+    nu = np.sum([effective_dof(v) for v in per_rep_var], axis=0) * k_eff / k
+    verdict = judge(measured, pred.sigma_mm["covariance"], nu, nu_sigma=nu_sigma)
+    return ModeResult(
+        mode=mode,
+        repetitions=len(observations),
+        n_points=len(ids0),
+        measured_mm=measured,
+        measured_eq456_mm=measured456,
+        sigma_image_um=sigma_predict_mm * 1e3,
+        sigma_image_truth_um=sigma_from_truth_mm(np.concatenate(film_err), 0.0) * 1e3,
+        predicted_mm=pred.sigma_mm,
+        verdict=verdict,
+        errors_mm=err[0] * 1e3,
+        ids=ids0,
+        film_errors_um=film_err[0] * 1e3,
+        repetition_correlation=rho,
+    )
+
+
+def comparator_observations(
+    base: Observation, sigma_mm: float, repetitions: int, seed: np.random.SeedSequence
+) -> list[Observation]:
+    """The paper's simulation through real images: N(0, sigma) added to the detected film coordinates."""
+    ids, film = base
+    out = []
+    for child in seed.spawn(repetitions):
+        rng = np.random.default_rng(child)
+        out.append((ids, film + sigma_mm * rng.standard_normal(film.shape)))
+    return out

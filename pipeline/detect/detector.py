@@ -1,0 +1,246 @@
+"""detect_image: every target plate of one image, from the pixels, the plate design and the interior
+orientation alone (no truth, no exterior orientation).
+
+Per image (docs/detect.md gives the measured reasons for each choice):
+1. tone-map the linear image to 8 bit and run cv2.aruco (DICT of the layout) → ids and 4 outer marker corners;
+2. homography `image_from_plate` from those corners to their plate coordinates (metres, a along +X, b along +Z
+   from the disc centre) → the predicted disc ellipse;
+3. least-squares fit on the *linear* float image of an edge-blurred ellipse (disc_fit.py); covariance from the
+   fit;
+4. eccentricity: the image of the circle's centre is the pole of the plate's vanishing line with respect to
+   the fitted ellipse (conics.py), the plate normal chosen with the marker's pose;
+5. rejection tests, each with its reason recorded (rejection.py).
+
+Pixels: OpenCV convention (centres at integers, u right, v down), as the render stage's truth.csv.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..camera.model import CameraModel
+from ..errors import DetectError
+from ..testfield.plates import PlateLayout
+from .conics import (
+    centre_from_normal,
+    circle_image_conic,
+    circle_normals,
+    conic_from_ellipse,
+    eccentricity_px,
+    ellipse_from_conic,
+)
+from .disc_fit import ANISOTROPY_SIGMAS, DiscFit, fit_disc
+from .images import tone_map_u8
+from .markers import apply_h, aruco_detector, homography_image_from_plate, marker_levels, pose_homography
+from .rejection import rejection_reason
+from .settings import DEFAULT_SETTINGS, DetectSettings
+
+
+@dataclass
+class Detection:
+    """An accepted target: centre (u, v) in the image's pixels with covariance cov_px2 (2, 2); ideal_px (2,)
+    the same centre in ideal (distortion-free, pinhole) pixels of the camera, cov_ideal_px2 (2, 2) its
+    covariance (equal to u, v without a distorted camera); quality figures (DETECTION_COLUMNS)."""
+
+    target_id: int
+    u_px: float
+    v_px: float
+    cov_px2: np.ndarray
+    quality: dict[str, float] = field(default_factory=dict)
+    ideal_px: np.ndarray | None = None
+    cov_ideal_px2: np.ndarray | None = None
+
+
+@dataclass
+class Rejection:
+    """A candidate that failed a test: id (-1 if none), where it was (px) and why."""
+
+    target_id: int
+    u_px: float
+    v_px: float
+    reason: str
+
+
+@dataclass
+class ImageDetections:
+    """Everything detect_image found in one image. noise_sigma: the image's median fit residual RMS."""
+
+    detections: list[Detection]
+    rejections: list[Rejection]
+    shape: tuple[int, int]
+    noise_sigma: float
+    n_markers: int
+
+
+@dataclass
+class _Candidate:
+    target_id: int
+    h: np.ndarray  # image_from_plate used for the eccentricity (the marker pose when decisive), ideal pixels
+    fit: DiscFit
+    centre0: np.ndarray
+    m0: np.ndarray
+    marker_contrast: float
+    decisive: bool
+
+
+def _corrected_centre(fit: DiscFit, cand: _Candidate, layout: PlateLayout, camera: CameraModel | None,
+                      eccentricity: str, settings: DetectSettings) -> tuple[np.ndarray, float, float]:  # fmt: skip
+    """(centre (2,), anisotropy px, its sigma): the image of the circle's centre from the fitted ellipse.
+
+    A disc whose ellipticity is within its noise is taken as parallel to the image plane: its tilt would be
+    sqrt-noise (ellipticity ~ tilt^2) and correcting with it adds more error than it removes (docs/detect.md).
+    6 sigma, not 3.5: the reported sigma is ~10 % low (Rayleigh median of 8043 fronto-parallel paper detections:
+    1.10), so 3.5 let 74 of them through where 18 were expected, and two took the marker's mirror pose and moved
+    by 0.06 and 0.11 px. One too small to matter is not corrected either: a tilt alpha gives an anisotropy of
+    about rho alpha^2 / 2 and a correction of about rho^2 alpha / c, so below 0.5 (tol c / rho^1.5)^2 the skipped
+    correction is under `eccentricity_tolerance_px`."""
+    p, cp = fit.params, fit.cov_params
+    rho = math.sqrt(abs(np.linalg.det(fit.m_px)))
+    anisotropy = math.hypot(p[2] - p[4], 2 * p[3])  # eigenvalue difference of M, px
+    sigma_aniso = math.sqrt(max(0.5 * (cp[2, 2] + cp[4, 4] - 2 * cp[2, 4] + 4 * cp[3, 3]), 0.0))
+    floor_aniso = 0.0 if camera is None else 0.5 * (settings.eccentricity_tolerance_px * camera.c_px / rho**1.5) ** 2
+    significant = anisotropy > max(ANISOTROPY_SIGMAS * sigma_aniso, floor_aniso)
+    if eccentricity == "none" or (eccentricity == "pose" and not significant):
+        return fit.centre_px.copy(), anisotropy, sigma_aniso
+    if eccentricity == "homography":
+        return fit.centre_px - eccentricity_px(cand.h, layout.disc_radius_m), anisotropy, sigma_aniso
+    # the plate normal from the fitted ellipse itself (precise: it is set by the whole edge), of its two
+    # solutions the one nearer the marker pose's normal (noisy but unambiguous)
+    k = camera.k_matrix
+    conic = conic_from_ellipse(fit.centre_px, fit.m_px)
+    k_inv = np.linalg.inv(k)
+    n_marker = np.cross(k_inv @ cand.h[:, 0], k_inv @ cand.h[:, 1])
+    normals = circle_normals(conic, k)
+    if cand.decisive:
+        n = normals[int(np.argmax(np.abs(normals @ n_marker) / np.linalg.norm(n_marker)))]
+    else:
+        # the marker cannot tell the two apart: take the one nearer the optical axis (plates are set up to face
+        # the camera; the other solution is the mirror about the line of sight)
+        n = normals[int(np.argmax(np.abs(normals[:, 2])))]
+    return centre_from_normal(conic, k, n), anisotropy, sigma_aniso
+
+
+def detect_image(
+    image: np.ndarray,
+    layout: PlateLayout,
+    n_targets: int,
+    settings: DetectSettings = DEFAULT_SETTINGS,
+    camera: CameraModel | None = None,
+    eccentricity: str = "auto",
+) -> ImageDetections:
+    """Detect, identify and locate every target plate in a linear image (H, W) float.
+
+    n_targets: valid ids are 0..n_targets-1 (the test object). Uses nothing but the pixels, the plate design
+    and (optionally) the camera's interior orientation. With a camera that has lens distortion, markers and
+    discs are modelled in its ideal (pinhole) pixels, where a circle images to an exact ellipse, and each pixel
+    is still a unit square of the sensor (disc_fit.py); the centre is reported in both. eccentricity: "pose"
+    corrects the fitted ellipse centre with the rigid marker pose (needs `camera`), "homography" with the free
+    marker homography (noisier, docs/detect.md), "none" leaves the ellipse centre; "auto" = pose when a camera
+    is given, else homography. Returns accepted detections and rejections with reasons.
+    """
+    if eccentricity == "auto":
+        eccentricity = "pose" if camera is not None else "homography"
+    if eccentricity not in ("pose", "homography", "none"):
+        raise DetectError(f"eccentricity: expected 'auto', 'pose', 'homography' or 'none', found {eccentricity!r}")
+    if eccentricity == "pose" and camera is None:
+        raise DetectError("eccentricity 'pose': expected a camera model, found none; fix: pass camera=")
+    image = np.asarray(image)
+    if image.ndim != 2:
+        raise DetectError(f"image: expected a single-channel (H, W) array, found shape {image.shape}")
+    if camera is not None and image.shape != (camera.height_px, camera.width_px):
+        raise DetectError(
+            f"image: expected {camera.width_px} x {camera.height_px} px for camera {camera.name!r}, found "
+            f"{image.shape[1]} x {image.shape[0]}; fix: pass the camera the image was taken with"
+        )
+    distorted = camera if camera is not None and camera.has_distortion else None
+    image = image.astype(np.float32, copy=False)
+    u8, _, _ = tone_map_u8(image)
+    corners, ids, _ = aruco_detector(layout, image.shape, settings).detectMarkers(u8)
+    ids = [] if ids is None else [int(i) for i in np.asarray(ids).ravel()]
+    rejections: list[Rejection] = []
+    counts: dict[int, int] = {}
+    for i in ids:
+        counts[i] = counts.get(i, 0) + 1
+
+    def to_image(uv: np.ndarray) -> np.ndarray:  # (N, 2) ideal pixels -> image pixels
+        return uv if distorted is None else distorted.pixel_from_ideal_pixel(uv)
+
+    candidates: list[_Candidate] = []
+    for i, c in zip(ids, corners):
+        c = np.asarray(c, dtype=float).reshape(4, 2)
+        centre_marker = c.mean(axis=0)
+        if not 0 <= i < n_targets:
+            rejections.append(Rejection(i, *centre_marker, f"id {i} outside the test object's 0..{n_targets - 1}"))
+            continue
+        if counts[i] > 1:
+            rejections.append(Rejection(i, *centre_marker, f"id {i} decoded {counts[i]} times: ambiguous"))
+            continue
+        c_ideal = c if distorted is None else distorted.ideal_pixel_from_pixel(c)
+        h = homography_image_from_plate(c_ideal, layout)
+        try:
+            centre0, m0 = ellipse_from_conic(circle_image_conic(h, layout.disc_radius_m))
+        except (ValueError, np.linalg.LinAlgError):
+            rejections.append(Rejection(i, *centre_marker, "marker homography gives no disc ellipse"))
+            continue
+        black_m, white_m = marker_levels(image, h, layout, distorted)
+        rho0 = math.sqrt(abs(np.linalg.det(m0)))
+        # black surround between the disc edge and the marker's quiet zone, in px along the plate's a axis
+        gap_m = layout.quiet_min_m[0] - layout.disc_radius_m
+        outer_limit = 0.8 * gap_m / layout.disc_radius_m * rho0
+        fit = fit_disc(image, centre0, m0, settings, outer_limit, black_m, white_m - black_m, distorted)
+        if fit is None:
+            at = to_image(apply_h(h, np.zeros((1, 2))))[0]
+            rejections.append(Rejection(i, *at, "disc window not inside the image (partial)"))
+            continue
+        h_ecc, decisive = h, False
+        if eccentricity == "pose":
+            pose = pose_homography(c_ideal, layout, camera.k_matrix)
+            if pose is not None:
+                h_ecc, decisive = pose
+        candidates.append(_Candidate(i, h_ecc, fit, centre0, m0, white_m - black_m, decisive))
+
+    fits_ok = [c.fit.residual_rms for c in candidates if c.fit.converged and np.isfinite(c.fit.residual_rms)]
+    noise = float(np.median(fits_ok)) if fits_ok else float("nan")
+    detections = []
+    for cand in candidates:
+        fit, p = cand.fit, cand.fit.params
+        try:
+            centre, anisotropy, sigma_aniso = _corrected_centre(fit, cand, layout, camera, eccentricity, settings)
+            eig = np.linalg.eigvalsh(fit.m_px)
+        except np.linalg.LinAlgError:
+            rejections.append(
+                Rejection(cand.target_id, *to_image(cand.centre0[None])[0], "fit gave a degenerate ellipse")
+            )
+            continue
+        uv = to_image(centre[None])[0]
+        reason = rejection_reason(fit, cand.centre0, cand.m0, cand.marker_contrast, noise, settings)
+        if reason is not None:
+            rejections.append(Rejection(cand.target_id, float(uv[0]), float(uv[1]), reason))
+            continue
+        cov_px2 = fit.cov_px2
+        if distorted is not None:  # the covariance in image pixels: through d(image px) / d(ideal px)
+            back = np.linalg.inv(distorted.ideal_pixel_jacobian(uv[None])[0])
+            cov_px2 = back @ fit.cov_px2 @ back.T
+        quality = {
+            "radius_px": math.sqrt(abs(np.linalg.det(fit.m_px))),
+            "axis_ratio": float(eig.min() / eig.max()),
+            "edge_width_px": float(p[7]),
+            "contrast": float(p[6]),
+            "background": float(p[5]),
+            "residual_rms": fit.residual_rms,
+            "residual_snr": float(p[6] / max(fit.residual_rms, 1e-12)),
+            "max_sector_rms": float(fit.sector_rms.max()),
+            "anisotropy_px": anisotropy,
+            "anisotropy_snr": anisotropy / max(sigma_aniso, 1e-15),
+            "pose_decisive": float(cand.decisive),
+            "ecc_u_px": float(fit.centre_px[0] - centre[0]),
+            "ecc_v_px": float(fit.centre_px[1] - centre[1]),
+            "n_pixels": fit.n_pixels,
+        }
+        detections.append(Detection(cand.target_id, float(uv[0]), float(uv[1]), cov_px2, quality,
+                                    ideal_px=np.asarray(centre, dtype=float), cov_ideal_px2=fit.cov_px2))  # fmt: skip
+    detections.sort(key=lambda d: d.target_id)
+    return ImageDetections(detections, rejections, image.shape, noise, len(ids))

@@ -1,0 +1,1 @@
+"""Imaging: the sensor model, analytic test images and the Mitsuba renderer."""

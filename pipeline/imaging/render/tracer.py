@@ -1,0 +1,129 @@
+"""The tracer: box-filtered radiance of an explicit list of pixels, bitwise reproducible, and the adaptive
+passes that make a frame from it (1 spp everywhere, spp near radiance changes, edge_spp on disc rims)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ...camera.model import CameraModel, undistort_film_mm
+
+# Samples traced per JIT kernel launch: bounds memory (~40 B per sample) and paces the progress bar.
+CHUNK_SAMPLES = 1 << 23
+# Mixed into the seed of the disc-rim pass so that its samples are independent of the first pass's.
+EDGE_SEED_SALT = 0x2545F491
+
+
+def _pcg(v):
+    """PCG-RXS-M-XS 32-bit hash on Dr.Jit UInt32 arrays (wraps modulo 2^32)."""
+    state = v * 747796405 + 2891336453
+    word = ((state >> ((state >> 28) + 4)) ^ state) * 277803737
+    return (word >> 22) ^ word
+
+
+def _bit_reverse(v, bits: int):
+    """The low `bits` bits of Dr.Jit UInt32 array v in reverse order (v < 2^bits)."""
+    if bits == 0:
+        return v & 0
+    v = ((v >> 1) & 0x55555555) | ((v & 0x55555555) << 1)
+    v = ((v >> 2) & 0x33333333) | ((v & 0x33333333) << 2)
+    v = ((v >> 4) & 0x0F0F0F0F) | ((v & 0x0F0F0F0F) << 4)
+    v = ((v >> 8) & 0x00FF00FF) | ((v & 0x00FF00FF) << 8)
+    v = (v >> 16) | (v << 16)
+    return v >> (32 - bits)
+
+
+def trace_pixels(mi, scene, camera: CameraModel, world_from_cam: np.ndarray, pixel_index: np.ndarray, seed: int,
+                 spp: int, sampler: str) -> np.ndarray:  # fmt: skip
+    """(n,) float32 box-filtered radiance of the pixels with flat indices `pixel_index` (n,) uint32
+    (index = row * width + column, Mitsuba pixel [col, col+1) x [row, row+1)).
+
+    Sample positions: `spp` (a power of two) per pixel on a jittered Hammersley set, digit-scrambled per
+    pixel (a (0, m, 2)-net: stratified along x, y and every elementary interval, so edge estimates converge
+    ~1/spp like multijitter), from a counter-based hash of (seed, pixel, sample): nothing depends on where
+    the pixel sits in the wavefront. sampler: "net" or "independent" (uniform jitter). One lane per sample,
+    summed per pixel in a fixed order on the host (no atomics), so the result is bitwise reproducible.
+
+    Rays leave the world origin (Scenes.aim puts the station there) in the direction world_from_cam (3, 3) @
+    (x, -c, z) of the sample's ideal pixel: the camera model removes lens distortion from each sample position,
+    so the image is distorted exactly as the model says.
+    """
+    import drjit as dr
+
+    bits = spp.bit_length() - 1
+    u32, i32, f32 = mi.UInt32, mi.Int32, mi.Float
+    dist = camera.has_distortion
+    pitch = camera.pixel_pitch_mm
+    to_unit = 1.0 / 16777216.0  # 24 random bits -> [0, 1)
+    # Rays are made here, not by the perspective sensor: Mitsuba's float32 camera transform shrank the
+    # image by 1.2e-7 (measured: 0.0007 px at 5700 px from the centre of a P-31 frame, the largest
+    # systematic error left in the renders). In pixel units the pinhole ray through a sample is
+    # (x_px, -c_px, z_px) in the camera frame, with c_px a whole number for these cameras and
+    # x_px = (column - a0) + (sample offset - a1) summed from an exact integer and a small fraction.
+    c_px = float(camera.c_px)
+    a0 = math.floor(camera.cx_px + 0.5)
+    b0 = math.floor(camera.cy_px + 0.5)
+    a1, b1 = camera.cx_px + 0.5 - a0, camera.cy_px + 0.5 - b0
+    rot = world_from_cam
+    origin = mi.Point3f(0.0, 0.0, 0.0)  # the station: aim() put the world origin there
+    out = np.zeros(len(pixel_index), dtype=np.float64)
+    per_launch = max(1, CHUNK_SAMPLES // spp)
+    # One lane per (pixel, sample), the sample number j a lane variable: one compiled kernel per launch
+    # whatever spp is (with j a Python constant, 1024 spp meant 128 kernels of a few thousand lanes each,
+    # 100x slower). Lane sums are taken in float64 in a fixed order, so the result is bitwise reproducible.
+    for s0 in range(0, len(pixel_index), per_launch):
+        chunk = np.ascontiguousarray(pixel_index[s0 : s0 + per_launch], dtype=np.uint32)
+        lane = dr.arange(u32, len(chunk) * spp)
+        j = lane & (spp - 1)
+        p = dr.gather(u32, u32(chunk), lane >> bits)
+        key = _pcg(p ^ _pcg(u32(seed)))
+        col = p % camera.width_px
+        row = p // camera.width_px
+        h1 = _pcg(key + j)
+        h2 = _pcg(h1 ^ u32(0x1B56C4E9))
+        jx, jy = f32(h1 >> 8) * to_unit, f32(h2 >> 8) * to_unit
+        if sampler == "net":
+            scr_x = _pcg(key ^ u32(0x68E31DA4)) & (spp - 1)
+            scr_y = _pcg(key ^ u32(0xB5297A4D)) & (spp - 1)
+            sx = (f32(scr_x ^ j) + jx) / spp
+            sy = (f32(scr_y ^ _bit_reverse(j, bits)) + jy) / spp
+        else:  # independent
+            sx, sy = jx, jy
+        # the sample's offset from the principal point in pixels, image (distorted) coordinates, z up
+        x_px = f32(i32(col) - a0) + (sx - a1)
+        z_px = f32(b0 - i32(row)) + (b1 - sy)
+        if dist:
+            x_mm, z_mm = undistort_film_mm(x_px * pitch, z_px * pitch, camera)
+            x_px, z_px = x_mm / pitch, z_mm / pitch
+        d = mi.Vector3f(
+            rot[0, 0] * x_px - rot[0, 1] * c_px + rot[0, 2] * z_px,
+            rot[1, 0] * x_px - rot[1, 1] * c_px + rot[1, 2] * z_px,
+            rot[2, 0] * x_px - rot[2, 1] * c_px + rot[2, 2] * z_px,
+        )
+        ray = mi.Ray3f(origin, dr.normalize(d))
+        # What the path integrator with max_depth 1 computes, without its unused machinery: the
+        # radiance of the first surface hit (only emitters are bright; nothing is lit).
+        si = scene.ray_intersect(ray)
+        value = mi.luminance(si.emitter(scene).eval(si, si.is_valid()))
+        dr.eval(value)
+        out[s0 : s0 + len(chunk)] = value.numpy().astype(np.float64).reshape(len(chunk), spp).sum(axis=1)
+    return (out / spp).astype(np.float32)
+
+
+def near_radiance_change(image: np.ndarray, reach_px: int = 2) -> np.ndarray:
+    """(H, W) bool: pixels within `reach_px` (Chebyshev) of a pixel of another value in `image` (H, W)."""
+    from scipy.ndimage import maximum_filter, minimum_filter
+
+    size = 2 * reach_px + 1
+    return maximum_filter(image, size=size, mode="nearest") != minimum_filter(image, size=size, mode="nearest")
+
+
+def window_pixels(film: CameraModel, windows) -> np.ndarray | None:
+    """Sorted flat pixel indices (n,) uint32 covered by ROI windows (x0, y0, w, h, target_id); None for None."""
+    if windows is None:
+        return None
+    mask = np.zeros((film.height_px, film.width_px), dtype=bool)
+    for x0, y0, w, h, _tid in windows:
+        mask[y0 : y0 + h, x0 : x0 + w] = True
+    return np.flatnonzero(mask).astype(np.uint32)

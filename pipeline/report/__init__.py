@@ -1,0 +1,1 @@
+"""Reports: Markdown tables, HTML through markdown-it-py, figures."""

@@ -1,0 +1,189 @@
+"""The closed loop's report: per mode, measured against predicted with intervals and verdicts."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..compare.statistics import calibration
+from ..config import AXES, Config
+from .markdown import counts_text as _counts
+from .markdown import number as _f
+
+
+def mode_columns(prefix: str, m) -> dict[str, object]:
+    """comparison.csv columns of one noise mode (ModeResult); prefix '' for image mode, 'comparator_' else."""
+    row: dict[str, object] = {
+        f"{prefix}n_measured": m.n_points,
+        f"{prefix}repetitions": m.repetitions,
+        f"{prefix}sigma_image_um": m.sigma_image_um,
+        f"{prefix}sigma_image_truth_um": m.sigma_image_truth_um,
+        f"{prefix}repetition_correlation": m.repetition_correlation,
+    }
+    for k, a in enumerate(AXES):
+        row[f"{prefix}measured_{a}_mm"] = float(m.measured_mm[k])
+    for k, a in enumerate(AXES):
+        row[f"{prefix}measured_eq456_{a}_mm"] = float(m.measured_eq456_mm[k])
+    for k, a in enumerate(AXES):
+        row[f"{prefix}predicted_covariance_{a}_mm"] = float(m.predicted_mm["covariance"][k])
+    for method, vals in m.predicted_mm.items():
+        for k, a in enumerate(AXES):
+            row[f"{prefix}ratio_{method}_{a}"] = float(m.measured_mm[k] / vals[k])
+    for k, a in enumerate(AXES):
+        row[f"{prefix}ratio_lo_{a}"] = float(m.verdict.lo[k])
+        row[f"{prefix}ratio_hi_{a}"] = float(m.verdict.hi[k])
+    for k, a in enumerate(AXES):
+        row[f"{prefix}p_{a}"] = float(m.verdict.p_value[k])
+    row[f"{prefix}verdict"] = m.verdict.words
+    return row
+
+
+MODE_TEXT = {
+    "image": "image mode: the detections as they are; predictions at the image σ estimated without truth from the "
+    "intersection residuals (y-parallaxes); interval from F(ν, ν_σ), its degrees of freedom scaled by the "
+    "repetitions' effective number K / (1 + (K − 1) ρ), ρ their shared share of the residual variance",
+    "comparator": "comparator mode: N(0, σ) added to the detected film coordinates (the paper's simulation through "
+    "real images); predictions at √(σ² + σ̂²), σ̂ the detector's own error; interval from χ²_ν",
+}
+
+
+# measured / predicted within 1 +- this on every axis is the acceptance line for a prediction that "told the truth"
+AGREEMENT = 0.15
+
+
+def _agreement(rows, mode: str) -> list[str]:
+    """A sentence: how many cases have measured / covariance within 1 +- AGREEMENT on all axes, the worst one,
+    and how wide the 95 % intervals were against that band (a band narrower than the interval decides nothing)."""
+    ratios = np.array([o.modes[mode].verdict.ratio for o in rows])
+    half = np.array([(o.modes[mode].verdict.hi - o.modes[mode].verdict.lo) / 2 for o in rows])
+    inside = np.all(np.abs(ratios - 1) <= AGREEMENT, axis=1)
+    worst = np.unravel_index(np.argmax(np.abs(ratios - 1)), ratios.shape)
+    text = (f"measured / covariance within [{1 - AGREEMENT:.2f}, {1 + AGREEMENT:.2f}] on all three axes: "
+            f"{int(inside.sum())} of {len(rows)} cases; farthest: case {rows[worst[0]].name} {AXES[worst[1]]} "
+            f"{ratios[worst]:.3f}; 95 % interval half-widths {half.min():.3f}–{half.max():.3f} (median "
+            f"{np.median(half):.3f})")  # fmt: skip
+    if mode == "image":
+        rho = np.array([o.modes[mode].repetition_correlation for o in rows])
+        text += f"; repetition correlation ρ median {np.median(rho):.2f}, up to {rho.max():.2f}"
+    outside = [f"{o.name} ({' / '.join(f'{x:.2f}' for x in r)})" for o, r, ok in zip(rows, ratios, inside) if not ok]
+    if outside:
+        text += "; outside: " + ", ".join(outside)
+    return [text + ".", ""]
+
+
+def _mode_table(outcomes, mode: str) -> list[str]:
+    rows = [o for o in outcomes if o.ok and mode in o.modes]
+    if not rows:
+        return []
+    out = [f"### {MODE_TEXT[mode]}", ""]
+    out.append(
+        "| case | points × reps | σ used (µm) | σ vs truth (µm) | measured X / Y / Z (mm) | covariance X / Y / Z (mm) "
+        "| measured / covariance | 95 % interval | p | verdict |"
+    )
+    out.append("|---|---|---|---|---|---|---|---|---|---|")
+    for o in rows:
+        m = o.modes[mode]
+        v = m.verdict
+        out.append(
+            f"| {o.name} | {m.n_points} × {m.repetitions} | {m.sigma_image_um:.3f} | {m.sigma_image_truth_um:.3f} | "
+            f"{' / '.join(_f(x, 3) for x in m.measured_mm)} | "
+            f"{' / '.join(_f(x, 3) for x in m.predicted_mm['covariance'])} | "
+            f"{' / '.join(_f(x, 3) for x in v.ratio)} | "
+            f"{' / '.join(f'{a:.2f}–{b:.2f}' for a, b in zip(v.lo, v.hi))} | "
+            f"{' / '.join(f'{x:.2g}' for x in v.p_value)} | {v.words} |"
+        )
+    out.append("")
+    if len(rows) >= 2:
+        cal = calibration(np.array([o.modes[mode].verdict.p_value for o in rows]))
+        out.append(
+            f"All cases together (p = two-sided p-value of each ratio under its prediction): outside the 95 % "
+            f"interval X / Y / Z: {' / '.join(str(int(x)) for x in cal['outside'])} of {cal['cases']} cases "
+            f"({cal['expected']:.1f} expected by chance per axis; binomial tail p "
+            f"{' / '.join(f'{x:.2g}' for x in cal['p_outside'])}); uniformity of the p-values (Kolmogorov–Smirnov) "
+            f"p {' / '.join(f'{x:.2g}' for x in cal['p_uniform'])}. Small values here say the predictions are "
+            "off as a whole, not by the chance of one case."
+        )
+        out.append("")
+    out.extend(_agreement(rows, mode))
+    out.append("measured / predicted for every model (X / Y / Z):")
+    out.append("")
+    methods = list(rows[0].modes[mode].predicted_mm)
+    out.append("| case | " + " | ".join(methods) + " |")
+    out.append("|---" * (len(methods) + 1) + "|")
+    for o in rows:
+        m = o.modes[mode]
+        cells = [" / ".join(_f(m.measured_mm[k] / m.predicted_mm[meth][k], 3) for k in range(3)) for meth in methods]
+        out.append(f"| {o.name} | " + " | ".join(cells) + " |")
+    out.append("")
+    return out
+
+
+def run_markdown(config: Config, outcomes, figure_names: list[tuple[str, str]]) -> str:
+    """The closed-loop report: Table 1 extended with measured columns, per-mode verdicts, failures, figures.
+
+    outcomes: run.CaseOutcome list; figure_names: (file name under figures/, caption).
+    """
+    ok = [o for o in outcomes if o.ok]
+    failed = [o for o in outcomes if not o.ok]
+    out = [f"# Measured against predicted accuracy: {config.name}", ""]
+    out.append(
+        f"{len(ok)} of {len(outcomes)} cases finished. Measured = RMS of triangulated (least-squares intersection) "
+        "minus true coordinates over the targets detected on both photos, pooled over repetitions. The 95 % "
+        "interval is where measured / predicted falls when the prediction is right."
+    )
+    out.append("")
+    if ok:
+        out.append("## Table 1 extended (σ in mm; predictions at the configured image σ)")
+        out.append("")
+        out.append("| case | camera | paper Sim X / Y / Z | simulation | covariance | measured (image) | "
+                   "measured (comparator) |")  # fmt: skip
+        out.append("|---|---|---|---|---|---|---|")
+        for o in ok:
+            p = o.prediction
+            pub = p.published
+            sim_pub = " / ".join(_f(v, 1) for v in pub.sim_mm) if pub is not None and pub.sim_mm else "–"
+            meas = {md: " / ".join(_f(x, 3) for x in o.modes[md].measured_mm) if md in o.modes else "–"
+                    for md in ("image", "comparator")}  # fmt: skip
+            out.append(
+                f"| {o.name} | {p.camera} | {sim_pub} | {' / '.join(_f(x) for x in p.sigma_mm['simulation'])} | "
+                f"{' / '.join(_f(x) for x in p.sigma_mm['covariance'])} | {meas['image']} | {meas['comparator']} |"
+            )
+        out.append("")
+        out.extend(_count_section(ok))
+        out.append("## Verdicts")
+        out.append("")
+        for mode in ("comparator", "image"):
+            out.extend(_mode_table(outcomes, mode))
+    if failed:
+        out.append("## Failed cases")
+        out.append("")
+        for o in failed:
+            out.append(f"- case {o.name}: {o.error}")
+        out.append("")
+    if figure_names:
+        out.append("## Figures")
+        out.append("")
+        for name, caption in figure_names:
+            out.append(f"![{caption}](figures/{name})")
+            out.append("")
+    return "\n".join(out).rstrip() + "\n"
+
+
+def _count_section(ok) -> list[str]:
+    """Predicted measurable against detected targets per plane, every difference listed with its reason."""
+    rows = [o for o in ok if o.n_detected_per_plane is not None and o.prediction.measurable is not None]
+    if not rows:
+        return []
+    out = ["## Targets: predicted measurable against detected on both photos", "",
+           "| case | predicted per plane | detected per plane | equal |", "|---|---|---|---|"]  # fmt: skip
+    for o in rows:
+        pred, det = o.prediction.measurable.n_per_plane, o.n_detected_per_plane
+        same = "yes" if np.array_equal(pred, det) else f"no ({len(o.count_differences)} targets differ)"
+        out.append(f"| {o.name} | {_counts(pred)} | {_counts(det)} | {same} |")
+    out.append("")
+    for o in rows:
+        if o.count_differences:
+            out.append(f"Case {o.name}:")
+            out.append("")
+            out.extend(f"- target {t}: {why}" for t, why in o.count_differences)
+            out.append("")
+    return out

@@ -1,0 +1,44 @@
+"""The test object's target grid: parallel planes Y = const, each a regular X x Z grid of targets. Pure numpy."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..config import TestObjectConfig
+
+
+@dataclass(frozen=True)
+class TestObject:
+    """Targets of the test object.
+
+    points_m: (N, 3) object coordinates; plane: (N,) plane index 0..P-1; target_id: (N,) 0..N-1, numbered
+    plane by plane, then by Z row (bottom first), then by X column (left first).
+    """
+
+    points_m: np.ndarray
+    plane: np.ndarray
+    target_id: np.ndarray
+    planes_y_m: np.ndarray
+
+    @property
+    def n_planes(self) -> int:
+        return len(self.planes_y_m)
+
+
+def build_test_object(spec: TestObjectConfig) -> TestObject:
+    xs, zs = spec.x_m.values(), spec.z_m.values()
+    zz, xx = np.meshgrid(zs, xs, indexing="ij")  # rows over Z, columns over X
+    per_plane = []
+    planes = []
+    for k, y in enumerate(spec.planes_y_m):
+        per_plane.append(np.column_stack([xx.ravel(), np.full(xx.size, y), zz.ravel()]))
+        planes.append(np.full(xx.size, k))
+    points = np.concatenate(per_plane)
+    return TestObject(
+        points_m=points,
+        plane=np.concatenate(planes),
+        target_id=np.arange(len(points)),
+        planes_y_m=np.asarray(spec.planes_y_m, dtype=float),
+    )
