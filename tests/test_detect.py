@@ -12,7 +12,8 @@ from pipeline.camera.model import CameraModel
 from pipeline.config import TestObjectConfig as _TestObjectConfig
 from pipeline.detect import bound, conics, disc_fit
 from pipeline.detect.detector import detect_image
-from pipeline.detect.images import load_image
+from pipeline.detect.images import load_image, tone_map_u8
+from pipeline.detect.markers import decode_markers
 from pipeline.detect.settings import DetectSettings
 from pipeline.errors import DetectError
 from pipeline.imaging import synthetic
@@ -302,3 +303,22 @@ def test_fit_from_a_poor_prediction_places_its_band_on_the_fitted_edge(layout, o
     # the same band as from a good prediction, hence the same estimate (before the fix: 0.01-0.02 px apart,
     # against a centre error of 0.003 px at this noise)
     assert np.abs(diff).max() <= 0.001
+
+
+@pytest.mark.parametrize("module_px", [6.0, 12.0])
+def test_a_marker_decodes_exactly_when_its_square_is_inside_the_image(layout, module_px):
+    """The rule testfield/visibility.py predicts with: the marker square (black border included) inside the image
+    decodes, whatever is left of its white quiet ring (0.5 px in: decoded; 0.5 px out: not), at the right edge and
+    at the bottom edge with the ring cut. Unpadded, OpenCV's ArUco missed markers whose ring came within ~7 px of
+    the border (detect/markers.py)."""
+    px_per_m = module_px / layout.module_m
+    border = layout.quiet_zone_modules * layout.module_m
+    h, w = 300, 400
+    for inside_px, decodes in ((0.5, True), (3.0, True), (-0.5, False), (-3.0, False)):
+        right = (w - 1 - inside_px) - (layout.quiet_max_m[0] - border) * px_per_m
+        bottom = (h - 1 - inside_px) + (layout.quiet_min_m[1] + border) * px_per_m
+        for centre in ((right, 150.2), (100.3, bottom)):
+            plate = synthetic.PlateInstance(3, synthetic.fronto_parallel(centre, px_per_m))
+            u8, _, _ = tone_map_u8(synthetic.synthetic_image((h, w), layout, [plate]))
+            _, ids = decode_markers(u8, layout, DetectSettings())
+            assert (ids == [3]) is decodes, f"marker square {inside_px} px inside, centre {centre}"

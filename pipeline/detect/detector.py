@@ -34,7 +34,7 @@ from .conics import (
 )
 from .disc_fit import ANISOTROPY_SIGMAS, DiscFit, fit_disc
 from .images import tone_map_u8
-from .markers import apply_h, aruco_detector, homography_image_from_plate, marker_levels, pose_homography
+from .markers import apply_h, decode_markers, homography_image_from_plate, marker_levels, pose_homography
 from .rejection import rejection_reason
 from .settings import DEFAULT_SETTINGS, DetectSettings
 
@@ -158,8 +158,7 @@ def detect_image(
     distorted = camera if camera is not None and camera.has_distortion else None
     image = image.astype(np.float32, copy=False)
     u8, _, _ = tone_map_u8(image)
-    corners, ids, _ = aruco_detector(layout, image.shape, settings).detectMarkers(u8)
-    ids = [] if ids is None else [int(i) for i in np.asarray(ids).ravel()]
+    corners, ids = decode_markers(u8, layout, settings)
     rejections: list[Rejection] = []
     counts: dict[int, int] = {}
     for i in ids:

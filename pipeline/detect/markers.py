@@ -108,3 +108,20 @@ def aruco_detector(layout: PlateLayout, shape: tuple[int, int], settings: Detect
         params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX
     dictionary = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, layout.marker_dictionary))
     return cv2.aruco.ArucoDetector(dictionary, params)
+
+
+# Black margin around the image for ArUco: its adaptive threshold and contour search treat the image border
+# differently from the interior. Unpadded, a marker whose white quiet ring came within ~7 px of the border was
+# missed (synthetic plates; on configs/modern_camera.yaml 3 of 6 markers at the bottom edge), while others, cut
+# by up to 4 px, decoded. On a black margin wider than the largest threshold window (23 px) a marker decodes
+# exactly when its square (black border included) is inside the image, whatever is left of its quiet ring
+# (tests/test_detect.py), which is the rule testfield/visibility.py predicts with.
+ARUCO_PAD_PX = 32
+
+
+def decode_markers(u8: np.ndarray, layout: PlateLayout, settings: DetectSettings) -> tuple[list[np.ndarray], list[int]]:
+    """ArUco markers in an 8-bit image (H, W) whose black is 0: (corners (4, 2) each, in the image's pixels, ids)."""
+    padded = cv2.copyMakeBorder(u8, *(ARUCO_PAD_PX,) * 4, cv2.BORDER_CONSTANT, value=0)
+    corners, ids, _ = aruco_detector(layout, padded.shape, settings).detectMarkers(padded)
+    ids = [] if ids is None else [int(i) for i in np.asarray(ids).ravel()]
+    return [np.asarray(c, dtype=float).reshape(4, 2) - ARUCO_PAD_PX for c in corners], ids

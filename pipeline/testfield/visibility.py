@@ -2,9 +2,10 @@
 report share (visibility = measurability), and the paper's coverage test that its tables use.
 
 A target is *measurable* on a photo when, in front of the camera,
-- its disc, grown by the detector's fitting band (`edge_margin_px`), and its marker's quiet zone image inside the
-  real sensor (the pixel grid of `camera.model.CameraModel`, centred on the format centre, lens distortion
-  included, so a principal-point offset moves what is seen);
+- its disc, grown by the detector's fitting band (`edge_margin_px`), and its marker square (black border
+  included) image inside the real sensor (the pixel grid of `camera.model.CameraModel`, centred on the format
+  centre, lens distortion included, so a principal-point offset moves what is seen). The white quiet ring may be
+  cut: the detector decodes a marker exactly when its square is inside the image (detect/markers.py);
 - its marker is large enough to decode (`min_marker_side_px`);
 - no nearer plate hides any of the disc or of the marker square (exact occlusion, `occlusion`).
 The paper counted points, not plates: its coverage test (`in_format`) takes the target centre alone against a
@@ -62,7 +63,7 @@ def stereo_view(obj: TestObject, e1: Exposure, e2: Exposure) -> StereoView:
 
 @dataclass(frozen=True)
 class Measurability:
-    """Per target (N,) of one photo: in_front, in_image (disc + band and quiet zone on the sensor), decodable
+    """Per target (N,) of one photo: in_front, in_image (disc + band and marker square on the sensor), decodable
     (marker side >= the minimum), disc_occluded, marker_occluded; measurable = all of it and neither occluded;
     reason: (N,) index into REASONS of the first failed test, -1 when measurable."""
 
@@ -116,7 +117,8 @@ def measurability(
     cam = exposure.camera
     n = len(obj.points_m)
     rim = plate_points_m(obj.points_m, disc_rim_m(layout))
-    quiet = plate_points_m(obj.points_m, rect_ab(layout.quiet_min_m, layout.quiet_max_m))
+    border = layout.quiet_zone_modules * layout.module_m
+    quiet = plate_points_m(obj.points_m, rect_ab(layout.quiet_min_m + border, layout.quiet_max_m - border))
     ruv, rdepth = exposure.project_px(rim.reshape(-1, 3))
     quv, qdepth = exposure.project_px(quiet.reshape(-1, 3))
     ruv, quv = ruv.reshape(n, -1, 2), quv.reshape(n, 4, 2)
@@ -128,9 +130,7 @@ def measurability(
                     & (uv[..., 1] >= margin) & (uv[..., 1] <= cam.height_px - 1 - margin)).all(axis=1)  # fmt: skip
 
     in_image = in_front & inside(ruv, edge_margin_px) & inside(quv, 0.0)
-    # the marker square (border included) is the quiet square shrunk by the quiet-zone modules on each side
-    shrink = layout.marker_side_m / layout.quiet_side_m
-    sides = np.linalg.norm(np.diff(quv, axis=1, append=quv[:, :1]), axis=2) * shrink
+    sides = np.linalg.norm(np.diff(quv, axis=1, append=quv[:, :1]), axis=2)
     with np.errstate(invalid="ignore"):
         decodable = np.nan_to_num(sides.min(axis=1), nan=0.0) >= min_marker_side_px
     disc_occ, marker_occ = occlusion(exposure.position_m, obj.points_m, obj.plane, obj.planes_y_m, layout)
