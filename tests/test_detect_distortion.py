@@ -66,15 +66,22 @@ def test_distorted_discs_are_found_and_centred_to_a_hundredth_of_a_pixel(distort
         assert np.abs(ideal - true_ideal).max() < 0.003
 
 
-def test_a_pinhole_detector_on_the_same_photograph_is_off_by_the_distortion(distorted_render):
-    """The failure the camera model removes: treated as a pinhole, the same detections' film coordinates are off
-    by the distortion (pixels, not hundredths), so a test of the distorted path is not passing by accident."""
+def _as_pinhole(distorted_render):
+    """The render's detections by a detector told the camera is a pinhole: (ids, image uv, film-derived ideal
+    pixels, the true ideal pixels of those ids, the true camera)."""
     _, renderer, exposure, res = distorted_render
     cam = exposure.camera
     pinhole = dataclasses.replace(cam, k1=0.0, k2=0.0, k3=0.0, p1=0.0, p2=0.0)
     result = detect_image(res.image, renderer.layout, len(renderer.obj.target_id), camera=pinhole)
-    ids, _, ideal, _ = _matched(result, res.truth)
+    ids, uv, ideal, _ = _matched(result, res.truth)
     true_ideal = cam.pixel_from_film(exposure.project_film_mm(renderer.obj.points_m[ids])[0])
+    return ids, uv, ideal, true_ideal, cam
+
+
+def test_a_pinhole_detector_on_the_same_photograph_is_off_by_the_distortion(distorted_render):
+    """The failure the camera model removes: treated as a pinhole, the same detections' film coordinates are off
+    by the distortion (pixels, not hundredths), so a test of the distorted path is not passing by accident."""
+    _, _, ideal, true_ideal, _ = _as_pinhole(distorted_render)
     assert np.abs(ideal - true_ideal).max() > 5.0
 
 
@@ -82,10 +89,5 @@ def test_fitting_in_image_pixels_and_undistorting_the_centre_is_biased(distorted
     """Why the fit runs in ideal pixels: a distorted circle is not an ellipse, and an ellipse fitted to it in image
     pixels has its centre off by the distortion's curvature across the disc (measured 0.029 px worst here, 35 x
     the ideal-pixel fit's error), which undistorting the centre afterwards does not remove."""
-    _, renderer, exposure, res = distorted_render
-    cam = exposure.camera
-    pinhole = dataclasses.replace(cam, k1=0.0, k2=0.0, k3=0.0, p1=0.0, p2=0.0)
-    result = detect_image(res.image, renderer.layout, len(renderer.obj.target_id), camera=pinhole)
-    ids, uv, _, _ = _matched(result, res.truth)
-    true_ideal = cam.pixel_from_film(exposure.project_film_mm(renderer.obj.points_m[ids])[0])
+    _, uv, _, true_ideal, cam = _as_pinhole(distorted_render)
     assert np.abs(cam.ideal_pixel_from_pixel(uv) - true_ideal).max() > 0.01
