@@ -13,10 +13,12 @@ from ..camera.exposure import case_exposures, is_normal_case
 from .statistics import (
     Verdict,
     effective_dof,
+    effective_repetitions,
     judge,
     repetition_correlation,
     sigma_from_residuals_mm,
     sigma_from_truth_mm,
+    sum_of_squares_correlation,
 )
 
 
@@ -65,7 +67,7 @@ def evaluate(
     case = config.cases[case_index]
     e1, e2 = case_exposures(config, case)
     normal = is_normal_case(e1, e2)
-    err, err456, film_err, residuals, per_rep_var = [], [], [], [], []
+    err, err456, film_err, residuals, per_rep_var, per_rep_cov = [], [], [], [], [], []
     for ids, film in observations:
         truth = obj.points_m[ids]
         lsq = intersect_lsq([e1, e2], film)
@@ -76,6 +78,7 @@ def evaluate(
         true_film = np.stack([e1.project_film_mm(truth)[0], e2.project_film_mm(truth)[0]], axis=1)
         film_err.append((film - true_film).ravel())
         per_rep_var.append(np.einsum("nii->ni", lsq.cov_m2))  # unit weight: the dof do not depend on sigma
+        per_rep_cov.append(lsq.cov_m2)
     nu_sigma = None
     k = len(observations)
     k_eff = float(k)
@@ -83,9 +86,10 @@ def evaluate(
     if sigma_predict_mm is None:
         res = np.concatenate(residuals)
         sigma_predict_mm, nu_sigma = sigma_from_residuals_mm(res, redundancy=1), len(res)
-        # shared noise makes the repetitions worth fewer: scale every degree of freedom by K_eff / K
+        # shared noise makes the repetitions worth fewer: scale every degree of freedom by K_eff / K, the
+        # effective number for sums of squares (both the measured RMS and sigma-hat are)
         rho = repetition_correlation(residuals, [o[0] for o in observations])
-        k_eff = k / (1 + (k - 1) * rho)
+        k_eff = effective_repetitions(k, rho)
         nu_sigma = nu_sigma * k_eff / k
     all_err = np.concatenate(err)
     measured = np.sqrt(np.mean(all_err**2, axis=0)) * 1e3
@@ -96,7 +100,8 @@ def evaluate(
     pred = predict_case(config, case, obj, case_seed(config, case_index), workers, sigma_mm=sigma_predict_mm,
                         measured=mask)  # fmt: skip
     nu = np.sum([effective_dof(v) for v in per_rep_var], axis=0) * k_eff / k
-    verdict = judge(measured, pred.sigma_mm["covariance"], nu, nu_sigma=nu_sigma)
+    corr_ss = sum_of_squares_correlation(np.concatenate(per_rep_cov))
+    verdict = judge(measured, pred.sigma_mm["covariance"], nu, nu_sigma=nu_sigma, corr_ss=corr_ss)
     return ModeResult(
         mode=mode,
         repetitions=len(observations),

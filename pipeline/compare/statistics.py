@@ -80,26 +80,80 @@ def calibration(p_values: np.ndarray, level: float = 0.95) -> dict[str, object]:
     }
 
 
+def sidak_level(level: float, tests: int) -> float:
+    """Per-test level whose `tests` independent tests hold jointly at `level`: level ** (1 / tests)."""
+    return float(level ** (1.0 / tests))
+
+
+# Normal draws for the joint null distribution of the three axes' ratios: fixed, so verdicts are reproducible
+_JOINT_DRAWS = np.random.default_rng(20240614).standard_normal((100_000, 3))
+
+
+def ratio_correlation(nu: np.ndarray, corr_ss: np.ndarray | None, nu_sigma: float | None) -> np.ndarray:
+    """(3, 3) correlation of the axes' log ratios log(measured / predicted) under the prediction.
+
+    nu: (3,) dof of the axes' sums of squares; corr_ss: (3, 3) correlation of those sums (None: independent);
+    nu_sigma: dof of a sigma estimated for all three (None: known). To first order Var(log r_k) = 1 / (2 nu_k)
+    + 1 / (2 nu_sigma) and Cov(log r_j, log r_k) = corr_ss_jk / (2 sqrt(nu_j nu_k)) + 1 / (2 nu_sigma): a shared
+    estimated sigma correlates the axes strongly, which makes Šidák's independent-axes level conservative (3.0 %
+    false alarms instead of 5 % on paper case 12 in image mode, tests/test_statistics.py)."""
+    nu = np.asarray(nu, dtype=float)
+    corr = np.eye(len(nu)) if corr_ss is None else np.asarray(corr_ss, dtype=float)
+    shared = 0.0 if nu_sigma is None else 1.0 / (2.0 * nu_sigma)
+    cov = corr / (2.0 * np.sqrt(np.outer(nu, nu))) + shared
+    sd = np.sqrt(np.diag(cov))
+    return cov / np.outer(sd, sd)
+
+
+def _max_abs_normal(corr: np.ndarray) -> np.ndarray:
+    """(draws,) max_k |Z_k| for Z ~ N(0, corr), from the fixed draws."""
+    w, v = np.linalg.eigh(corr)
+    root = v * np.sqrt(np.clip(w, 0.0, None))
+    return np.abs(_JOINT_DRAWS[:, : len(corr)] @ root.T).max(axis=1)
+
+
+def joint_axis_level(corr: np.ndarray, level: float = 0.95, max_abs: np.ndarray | None = None) -> float:
+    """Per-axis two-sided level at which all axes inside holds with probability `level`, for axes whose normal
+    scores have correlation `corr` (3, 3) (Gaussian copula on the exact per-axis distributions). Equals Šidák's
+    level ** (1/3) for independent axes and `level` for perfectly correlated ones. max_abs: _max_abs_normal(corr)
+    when already computed."""
+    c = float(np.quantile(_max_abs_normal(corr) if max_abs is None else max_abs, level))
+    return float(2.0 * stats.norm.cdf(c) - 1.0)
+
+
 @dataclass(frozen=True)
 class Verdict:
-    """ratio: (3,) measured / predicted; lo, hi: (3,) its 95 % interval under the prediction; inside: (3,) bool;
-    p_value: (3,) two-sided p-value of the ratio under the prediction."""
+    """ratio: (3,) measured / predicted; lo, hi: (3,) its 95 % interval per axis under the prediction; p_value:
+    (3,) two-sided p-value per axis; joint_lo, joint_hi: (3,) the per-axis intervals at the joint level (the
+    axes' correlation taken into account: `joint_axis_level`), inside all three of which the ratio falls with
+    probability 0.95 when the prediction is right; p_joint: the probability, under the prediction, of a smallest
+    per-axis p-value at least this small. The verdict is that joint test: a case is "consistent" with probability
+    0.95 under a right prediction (the three per-axis 95 % intervals together: 0.88-0.92)."""
 
     ratio: np.ndarray
     lo: np.ndarray
     hi: np.ndarray
     p_value: np.ndarray
+    joint_lo: np.ndarray
+    joint_hi: np.ndarray
+    p_joint: float
 
     @property
     def inside(self) -> np.ndarray:
+        """(3,) bool: inside the per-axis 95 % interval."""
         return (self.ratio >= self.lo) & (self.ratio <= self.hi)
 
     @property
+    def inside_joint(self) -> np.ndarray:
+        """(3,) bool: inside the axis's Šidák interval (all three: the joint 95 % test passes)."""
+        return (self.ratio >= self.joint_lo) & (self.ratio <= self.joint_hi)
+
+    @property
     def words(self) -> str:
-        if np.all(self.inside):
+        if np.all(self.inside_joint):
             return "consistent"
-        worse = self.ratio > self.hi
-        better = self.ratio < self.lo
+        worse = self.ratio > self.joint_hi
+        better = self.ratio < self.joint_lo
         axes = "XYZ"
         parts = []
         if worse.any():
@@ -110,21 +164,54 @@ class Verdict:
 
 
 def judge(
-    measured_m: np.ndarray, predicted_m: np.ndarray, nu: np.ndarray, level: float = 0.95, nu_sigma: float | None = None
+    measured_m: np.ndarray,
+    predicted_m: np.ndarray,
+    nu: np.ndarray,
+    level: float = 0.95,
+    nu_sigma: float | None = None,
+    corr_ss: np.ndarray | None = None,
 ) -> Verdict:
-    lo, hi = ratio_interval(nu, level, nu_sigma)
+    """The verdict on measured / predicted (3,) with nu (3,) degrees of freedom of the measured sums of squares,
+    nu_sigma those of an estimated prediction sigma (F instead of chi-square), corr_ss (3, 3) the correlation of
+    the axes' sums of squares (`sum_of_squares_correlation`; None: independent)."""
     ratio = np.asarray(measured_m) / np.asarray(predicted_m)
-    return Verdict(ratio=ratio, lo=lo, hi=hi, p_value=ratio_p_value(ratio, nu, nu_sigma))
+    lo, hi = ratio_interval(nu, level, nu_sigma)
+    corr = ratio_correlation(nu, corr_ss, nu_sigma)
+    max_abs = _max_abs_normal(corr)
+    joint_lo, joint_hi = ratio_interval(nu, joint_axis_level(corr, level, max_abs), nu_sigma)
+    p = ratio_p_value(ratio, nu, nu_sigma)
+    p_joint = float(np.mean(max_abs >= stats.norm.isf(np.min(p) / 2.0)))
+    return Verdict(ratio=ratio, lo=lo, hi=hi, p_value=p, joint_lo=joint_lo, joint_hi=joint_hi, p_joint=p_joint)
 
 
-def repetitions_for(nu_one: np.ndarray, halfwidth: float, cap: int, level: float = 0.95) -> int:
+def sum_of_squares_correlation(cov_m2: np.ndarray) -> np.ndarray:
+    """(3, 3) correlation of the axes' sums of squared errors over points with covariances cov_m2 (N, 3, 3) (one
+    or more repetitions stacked): Cov(S_j, S_k) = 2 sum_i C_i,jk^2 for normal errors."""
+    c2 = (np.asarray(cov_m2) ** 2).sum(axis=0)
+    d = np.sqrt(np.diag(c2))
+    return c2 / np.outer(d, d)
+
+
+def repetitions_for(nu_one: np.ndarray, halfwidth: float, cap: int, level: float = 0.95,
+                    nu_sigma_one: float | None = None) -> int:  # fmt: skip
     """Repetitions needed for the `level` interval of measured / predicted to be within +-halfwidth on every axis.
 
-    nu_one: (3,) effective degrees of freedom of one repetition. Half-width ~ z / sqrt(2 nu).
+    nu_one: (3,) effective degrees of freedom of one repetition's measured sums of squares; nu_sigma_one: those of
+    one repetition's estimate of the prediction's sigma when it is estimated (the F interval of image mode), None
+    when it is known (chi-square). The ratio is a square root of chi2_nu / nu, or of F(nu, nu_sigma), whose
+    standard deviation is ~ sqrt(1 / (2 nu) + 1 / (2 nu_sigma)): K repetitions divide both by K.
     """
     z = stats.norm.ppf(0.5 + level / 2)
-    need = (z / halfwidth) ** 2 / 2
-    return int(min(cap, max(1, np.ceil(need / np.min(nu_one)))))
+    per_rep = 1.0 / (2.0 * np.min(nu_one)) + (0.0 if nu_sigma_one is None else 1.0 / (2.0 * nu_sigma_one))
+    return int(min(cap, max(1, np.ceil(per_rep * (z / halfwidth) ** 2))))
+
+
+def effective_repetitions(k: int, rho: float) -> float:
+    """What K repetitions sharing a correlation rho are worth for a sum of squares about a known zero (an RMS
+    against truth, or a sigma from residuals): K / (1 + (K - 1) rho^2). Var(e_k^2) = 2 s^4 and Cov(e_k^2, e_l^2)
+    = 2 rho^2 s^4 for jointly normal errors, so Var(sum) = 2 K s^4 (1 + (K - 1) rho^2). (For a mean the effective
+    size is K / (1 + (K - 1) rho).)"""
+    return k / (1.0 + (k - 1) * rho * rho)
 
 
 def repetition_correlation(residuals_mm: list[np.ndarray], ids: list[np.ndarray]) -> float:

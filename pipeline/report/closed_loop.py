@@ -33,6 +33,10 @@ def mode_columns(prefix: str, m) -> dict[str, object]:
         row[f"{prefix}ratio_hi_{a}"] = float(m.verdict.hi[k])
     for k, a in enumerate(AXES):
         row[f"{prefix}p_{a}"] = float(m.verdict.p_value[k])
+    for k, a in enumerate(AXES):
+        row[f"{prefix}joint_lo_{a}"] = float(m.verdict.joint_lo[k])
+        row[f"{prefix}joint_hi_{a}"] = float(m.verdict.joint_hi[k])
+    row[f"{prefix}p_joint"] = m.verdict.p_joint
     row[f"{prefix}verdict"] = m.verdict.words
     return row
 
@@ -40,9 +44,11 @@ def mode_columns(prefix: str, m) -> dict[str, object]:
 MODE_TEXT = {
     "image": "image mode: the detections as they are; predictions at the image σ estimated without truth from the "
     "intersection residuals (y-parallaxes); interval from F(ν, ν_σ), its degrees of freedom scaled by the "
-    "repetitions' effective number K / (1 + (K − 1) ρ), ρ their shared share of the residual variance",
+    "repetitions' effective number K / (1 + (K − 1) ρ²) (sums of squares), ρ their shared share of the residual "
+    "variance; verdict: the joint test over the three axes (Šidák, per axis at 0.95^(1/3))",
     "comparator": "comparator mode: N(0, σ) added to the detected film coordinates (the paper's simulation through "
-    "real images); predictions at √(σ² + σ̂²), σ̂ the detector's own error; interval from χ²_ν",
+    "real images); predictions at √(σ² + σ̂²), σ̂ the detector's own error; interval from χ²_ν; verdict: the joint "
+    "test over the three axes (Šidák)",
 }
 
 
@@ -77,9 +83,9 @@ def _mode_table(outcomes, mode: str) -> list[str]:
     out = [f"### {MODE_TEXT[mode]}", ""]
     out.append(
         "| case | points × reps | σ used (µm) | σ vs truth (µm) | measured X / Y / Z (mm) | covariance X / Y / Z (mm) "
-        "| measured / covariance | 95 % interval | p | verdict |"
+        "| measured / covariance | 95 % interval per axis | joint 95 % (Šidák) | p | verdict |"
     )
-    out.append("|---|---|---|---|---|---|---|---|---|---|")
+    out.append("|---|---|---|---|---|---|---|---|---|---|---|")
     for o in rows:
         m = o.modes[mode]
         v = m.verdict
@@ -89,6 +95,7 @@ def _mode_table(outcomes, mode: str) -> list[str]:
             f"{' / '.join(_f(x, 3) for x in m.predicted_mm['covariance'])} | "
             f"{' / '.join(_f(x, 3) for x in v.ratio)} | "
             f"{' / '.join(f'{a:.2f}–{b:.2f}' for a, b in zip(v.lo, v.hi))} | "
+            f"{' / '.join(f'{a:.2f}–{b:.2f}' for a, b in zip(v.joint_lo, v.joint_hi))} | "
             f"{' / '.join(f'{x:.2g}' for x in v.p_value)} | {v.words} |"
         )
     out.append("")

@@ -142,7 +142,9 @@ def _image_repetitions(config: Config, ci: int, obs0, obj) -> int:
     e1, e2 = case_exposures(config, config.cases[ci])
     pts = obj.points_m[ids]
     cov = intersection_covariance_m2([e1.film_jacobian_mm_per_m(pts), e2.film_jacobian_mm_per_m(pts)], 1.0)
-    return repetitions_for(effective_dof(np.einsum("nii->ni", cov)), cc.target_halfwidth, cc.max_image_repetitions)
+    # image mode judges with F(nu, nu_sigma): sigma-hat has one y-parallax residual per point and repetition
+    return repetitions_for(effective_dof(np.einsum("nii->ni", cov)), cc.target_halfwidth, cc.max_image_repetitions,
+                           nu_sigma_one=float(len(ids)))  # fmt: skip
 
 
 @functools.lru_cache(maxsize=1)
