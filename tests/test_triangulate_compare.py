@@ -135,7 +135,8 @@ def test_evaluate_on_synthetic_detections(paper_config):
 def test_repetitions_sharing_part_of_their_noise_count_for_less(paper_config):
     """Four realisations that share half of their error variance (as sensor realisations of one render share
     its residue): the shared fraction is recovered without truth from the residuals, and the degrees of
-    freedom shrink to K / (1 + (K - 1) rho) = 1.6 repetitions' worth."""
+    freedom of the sums of squares shrink to K / (1 + (K - 1) rho^2) = 2.3 repetitions' worth (a mean's
+    K / (1 + (K - 1) rho) = 1.6 would be too few: tests/test_statistics.py)."""
     obj = build_test_object(paper_config.test_object)
     i = 11
     view = stereo_view(obj, *case_exposures(paper_config, paper_config.cases[i]))
@@ -149,7 +150,7 @@ def test_repetitions_sharing_part_of_their_noise_count_for_less(paper_config):
     assert img.repetition_correlation == pytest.approx(0.5, abs=0.1)
     alone = modes.evaluate(paper_config, i, obj, obs[:1], "image", None)
     lo4, lo1 = img.verdict.lo, alone.verdict.lo
-    k_eff = 4 / (1 + 3 * img.repetition_correlation)
+    k_eff = 4 / (1 + 3 * img.repetition_correlation**2)
     # the interval's width follows the effective count: ~1 / sqrt(nu), nu = k_eff x one repetition's
     np.testing.assert_allclose((1 - lo4) / (1 - lo1), 1 / np.sqrt(k_eff), rtol=0.1)
 
