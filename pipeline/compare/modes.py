@@ -10,6 +10,7 @@ import numpy as np
 from ..accuracy.prediction import case_seed, predict_case
 from ..adjustment.intersection import intersect_lsq, normal_case
 from ..camera.exposure import case_exposures, is_normal_case
+from .precision import PrecisionCheck, precision_check
 from .statistics import (
     Verdict,
     effective_dof,
@@ -46,9 +47,11 @@ class ModeResult:
     ids: np.ndarray
     film_errors_um: np.ndarray  # (4N,) detected - true film coordinates of the first repetition
     repetition_correlation: float = 0.0  # image mode: share of the error variance common to the repetitions
+    precision: PrecisionCheck | None = None  # image mode: σ̂ against the detector's own σ and truth
 
 
-Observation = tuple[np.ndarray, np.ndarray]  # ids (N,), film (N, 2, 2): (x, z) in mm on photo 1 and photo 2
+# ids (N,), film (N, 2, 2): (x, z) in mm on photo 1 and photo 2, and optionally the detector's sigma of each (N, 2, 2)
+Observation = tuple[np.ndarray, ...]
 
 
 def evaluate(
@@ -68,7 +71,7 @@ def evaluate(
     e1, e2 = case_exposures(config, case)
     normal = is_normal_case(e1, e2)
     err, err456, film_err, residuals, per_rep_var, per_rep_cov = [], [], [], [], [], []
-    for ids, film in observations:
+    for ids, film, *_ in observations:
         truth = obj.points_m[ids]
         lsq = intersect_lsq([e1, e2], film)
         err.append(lsq.points_m - truth)
@@ -83,6 +86,7 @@ def evaluate(
     k = len(observations)
     k_eff = float(k)
     rho = 0.0
+    precision = None
     if sigma_predict_mm is None:
         res = np.concatenate(residuals)
         sigma_predict_mm, nu_sigma = sigma_from_residuals_mm(res, redundancy=1), len(res)
@@ -91,6 +95,11 @@ def evaluate(
         rho = repetition_correlation(residuals, [o[0] for o in observations])
         k_eff = effective_repetitions(k, rho)
         nu_sigma = nu_sigma * k_eff / k
+        claimed = [o[2].ravel() for o in observations if len(o) > 2]
+        claimed = np.concatenate(claimed) if claimed and np.all(np.isfinite(np.concatenate(claimed))) else None
+        film_err_all = np.concatenate(film_err)
+        precision = precision_check(residuals, sigma_predict_mm, nu_sigma, claimed, film_err_all,
+                                    len(film_err_all) * k_eff / k, k_eff, k)  # fmt: skip
     all_err = np.concatenate(err)
     measured = np.sqrt(np.mean(all_err**2, axis=0)) * 1e3
     measured456 = np.sqrt(np.mean(np.concatenate(err456) ** 2, axis=0)) * 1e3 if normal else np.full(3, np.nan)
@@ -116,6 +125,7 @@ def evaluate(
         ids=ids0,
         film_errors_um=film_err[0] * 1e3,
         repetition_correlation=rho,
+        precision=precision,
     )
 
 
@@ -123,7 +133,7 @@ def comparator_observations(
     base: Observation, sigma_mm: float, repetitions: int, seed: np.random.SeedSequence
 ) -> list[Observation]:
     """The paper's simulation through real images: N(0, sigma) added to the detected film coordinates."""
-    ids, film = base
+    ids, film, *_ = base
     out = []
     for child in seed.spawn(repetitions):
         rng = np.random.default_rng(child)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..compare.precision import FLAG_P
 from ..compare.statistics import calibration
 from ..config import AXES, Config
 from .markdown import counts_text as _counts
@@ -38,6 +39,15 @@ def mode_columns(prefix: str, m) -> dict[str, object]:
         row[f"{prefix}joint_hi_{a}"] = float(m.verdict.joint_hi[k])
     row[f"{prefix}p_joint"] = m.verdict.p_joint
     row[f"{prefix}verdict"] = m.verdict.words
+    pc = m.precision
+    if pc is not None:
+        row[f"{prefix}sigma_claimed_um"] = pc.sigma_claimed_um
+        for name, (r, lo, hi) in (("hat", pc.hat_over_claimed), ("truth", pc.truth_over_claimed)):
+            row[f"{prefix}sigma_{name}_over_claimed"] = r
+            row[f"{prefix}sigma_{name}_over_claimed_lo"], row[f"{prefix}sigma_{name}_over_claimed_hi"] = lo, hi
+        row[f"{prefix}mean_residual_um"] = pc.mean_residual_um
+        row[f"{prefix}mean_residual_p"] = pc.mean_residual_p
+        row[f"{prefix}precision_flags"] = "; ".join(pc.flags)
     return row
 
 
@@ -99,6 +109,9 @@ def _mode_table(outcomes, mode: str) -> list[str]:
             f"{' / '.join(f'{x:.2g}' for x in v.p_value)} | {v.words} |"
         )
     out.append("")
+    checked = [o for o in rows if o.modes[mode].precision is not None]
+    if checked:
+        out.extend(_precision_table(checked, mode))
     if len(rows) >= 2:
         cal = calibration(np.array([o.modes[mode].verdict.p_value for o in rows]))
         out.append(
@@ -193,4 +206,31 @@ def _count_section(ok) -> list[str]:
             out.append("")
             out.extend(f"- target {t}: {why}" for t, why in o.count_differences)
             out.append("")
+    return out
+
+
+def _precision_table(rows, mode: str) -> list[str]:
+    """σ̂ beside the detector's own σ and the error against truth, each ratio with its 95 % interval, the
+    systematic-residual test, and every flag (compare/precision.py)."""
+
+    def ratio(r):
+        return "–" if r[0] != r[0] else f"{r[0]:.2f} ({r[1]:.2f}–{r[2]:.2f})"
+
+    out = [
+        "Image precision three ways: σ̂ from the residuals, the detector's own σ (its fits' covariances), the error "
+        "against truth; ratios to the detector's σ with the 95 % interval if it were right; the residuals' mean "
+        f"along their main direction with its p-value. Flags at p < {FLAG_P:g}.",
+        "",
+        "| case | σ̂ (µm) | detector σ (µm) | vs truth (µm) | σ̂ / detector | truth / detector "
+        "| mean residual (µm), p | flags |",
+        "|---|---|---|---|---|---|---|---|",
+    ]  # fmt: skip
+    for o in rows:
+        pc = o.modes[mode].precision
+        out.append(
+            f"| {o.name} | {pc.sigma_hat_um:.4f} | {_f(pc.sigma_claimed_um, 4)} | {_f(pc.sigma_truth_um, 4)} | "
+            f"{ratio(pc.hat_over_claimed)} | {ratio(pc.truth_over_claimed)} | {pc.mean_residual_um:.5f}, "
+            f"{pc.mean_residual_p:.2g} | {'; '.join(pc.flags) or '–'} |"
+        )
+    out.append("")
     return out

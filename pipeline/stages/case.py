@@ -88,21 +88,27 @@ def _stage_render(config: Config, ci: int, folder: Path, get_renderer) -> None:
                               config.render.roi, get_renderer)  # fmt: skip
 
 
+_TABLE_KEYS = ("target_id", "x_mm", "z_mm", "sigma_x_um", "sigma_z_um")
+
+
 def _table(rows: list[dict[str, object]]) -> dict[str, np.ndarray]:
-    keys = ("target_id", "x_mm", "z_mm")
-    if not rows:
-        return {"target_id": np.zeros(0, dtype=int), "x_mm": np.zeros(0), "z_mm": np.zeros(0)}
-    return {k: np.array([r[k] for r in rows], dtype=int if k == "target_id" else float) for k in keys}
+    """The columns observations() needs, as arrays; a table from before the film sigmas has NaN for them."""
+    out = {}
+    for k in _TABLE_KEYS:
+        values = [r.get(k, float("nan")) for r in rows]
+        out[k] = np.array(values, dtype=int if k == "target_id" else float).reshape(len(rows))
+    return out
 
 
 def _read_table(path: Path) -> dict[str, np.ndarray]:
     with open(path, newline="", encoding="utf-8") as fh:
-        return _table([{k: (int(v) if k == "target_id" else float(v)) for k, v in r.items() if k in
-                        ("target_id", "x_mm", "z_mm")} for r in csv.DictReader(fh)])  # fmt: skip
+        return _table([{k: (int(v) if k == "target_id" else float(v)) for k, v in r.items() if k in _TABLE_KEYS}
+                       for r in csv.DictReader(fh)])  # fmt: skip
 
 
 def observations(tables: list[dict[str, np.ndarray]]):
-    """(ids (N,), film (N, 2, 2)) for the targets detected on both photos of a pair of detection tables."""
+    """(ids (N,), film (N, 2, 2), film sigma (N, 2, 2)) for the targets detected on both photos of a pair of
+    detection tables: (x, z) in mm on photo 1 and photo 2, and the detector's own standard deviations of them."""
     a, b = tables
     ids = np.intersect1d(a["target_id"], b["target_id"])
     ia = {t: i for i, t in enumerate(a["target_id"])}
@@ -112,7 +118,9 @@ def observations(tables: list[dict[str, np.ndarray]]):
     film = np.stack(
         [np.column_stack([a["x_mm"][ka], a["z_mm"][ka]]), np.column_stack([b["x_mm"][kb], b["z_mm"][kb]])], axis=1
     )
-    return ids, film.reshape(len(ids), 2, 2)
+    sigma_um = np.stack([np.column_stack([a["sigma_x_um"][ka], a["sigma_z_um"][ka]]),
+                         np.column_stack([b["sigma_x_um"][kb], b["sigma_z_um"][kb]])], axis=1)  # fmt: skip
+    return ids, film.reshape(len(ids), 2, 2), sigma_um.reshape(len(ids), 2, 2) * 1e-3
 
 
 class _Detector:

@@ -1,0 +1,85 @@
+"""The image precision three ways (compare/precision.py): a detector that is as precise as it says raises no flag,
+one 10 x noisier than it says and a 0.1 px shift on one photo are each reported as what they are, although
+image mode alone judges the first "consistent" (σ̂ follows the noise) and the second better than predicted."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from pipeline.adjustment.intersection import intersect_lsq
+from pipeline.camera.exposure import case_exposures
+from pipeline.compare import modes
+from pipeline.compare.precision import FLAG_P, precision_check
+from pipeline.compare.statistics import sigma_from_residuals_mm
+from pipeline.testfield.grid import build_test_object
+from pipeline.testfield.visibility import stereo_view
+
+SIGMA_MM = 0.0002  # 0.02 px at 10 um
+CASE = 11  # paper case 12
+
+
+@pytest.fixture(scope="module")
+def case12(paper_config):
+    cfg = paper_config.model_copy(update={"simulation": paper_config.simulation.model_copy(update={"trials": 50})})
+    obj = build_test_object(cfg.test_object)
+    e1, e2 = case_exposures(cfg, cfg.cases[CASE])
+    view = stereo_view(obj, e1, e2)
+    ids = np.flatnonzero(view.visible)
+    film = np.stack([view.film1_mm[ids], view.film2_mm[ids]], axis=1)
+    return cfg, obj, (e1, e2), ids, film
+
+
+def _observations(ids, film, rng, noise_mm, claimed_mm, shift_z1_mm=0.0, k=3):
+    out = []
+    for _ in range(k):
+        f = film + noise_mm * rng.standard_normal(film.shape)
+        f[:, 0, 1] += shift_z1_mm
+        out.append((ids, f, np.full(film.shape, claimed_mm)))
+    return out
+
+
+def test_a_detector_as_precise_as_it_says_raises_no_flag(case12):
+    cfg, obj, _, ids, film = case12
+    img = modes.evaluate(cfg, CASE, obj, _observations(ids, film, np.random.default_rng(1), SIGMA_MM, SIGMA_MM),
+                         "image", None)  # fmt: skip
+    assert img.precision.flags == ()
+    assert img.precision.hat_over_claimed[0] == pytest.approx(1.0, abs=0.05)  # 1434 residual dof: SE 1.9 %
+    assert img.verdict.words == "consistent"
+
+
+def test_a_detector_ten_times_noisier_than_it_says_is_reported_so(case12):
+    cfg, obj, _, ids, film = case12
+    obs = _observations(ids, film, np.random.default_rng(2), 10 * SIGMA_MM, SIGMA_MM)
+    img = modes.evaluate(cfg, CASE, obj, obs, "image", None)
+    assert img.verdict.words == "consistent"  # σ̂ follows the noise: image mode alone cannot see it
+    assert any(f.startswith("detector noisier than it claims: σ̂ from the residuals") for f in img.precision.flags)
+    assert any(f.startswith("detector noisier than it claims: the error against truth") for f in img.precision.flags)
+    assert img.precision.hat_over_claimed[0] == pytest.approx(10.0, rel=0.05)
+
+
+def test_a_tenth_of_a_pixel_shift_on_one_photo_is_reported_as_a_systematic_residual(case12):
+    cfg, obj, _, ids, film = case12
+    obs = _observations(ids, film, np.random.default_rng(3), SIGMA_MM, SIGMA_MM, shift_z1_mm=0.001)  # 0.1 px
+    img = modes.evaluate(cfg, CASE, obj, obs, "image", None)
+    assert "better than predicted" in img.verdict.words  # the shift inflates σ̂ and the predictions with it
+    systematic = [f for f in img.precision.flags if f.startswith("systematic residual")]
+    assert systematic, img.precision.flags
+    # the y-parallax of a z shift on photo 1 is the shift itself, shared by the two z residuals: 1 um / sqrt(2)
+    assert abs(img.precision.mean_residual_um) == pytest.approx(1.0 / np.sqrt(2), rel=0.1)
+
+
+def test_flags_are_rare_when_nothing_is_wrong(case12):
+    """400 right detectors: each of the three checks flags at p < 0.001, so ~1.2 flags are expected in all; more
+    than 5 has a Poisson probability of 0.2 %."""
+    _, _, (e1, e2), ids, film = case12
+    rng = np.random.default_rng(4)
+    flags = 0
+    for _ in range(400):
+        f = film + SIGMA_MM * rng.standard_normal(film.shape)
+        lsq = intersect_lsq([e1, e2], f)
+        sigma = sigma_from_residuals_mm(lsq.residuals_mm, redundancy=1)
+        err = (f - film).ravel()
+        pc = precision_check([lsq.residuals_mm], sigma, len(ids), np.full(err.shape, SIGMA_MM), err, len(err), 1.0, 1)
+        flags += len(pc.flags)
+    assert flags <= 5, (flags, FLAG_P)
