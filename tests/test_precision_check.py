@@ -35,7 +35,7 @@ def _observations(ids, film, rng, noise_mm, claimed_mm, shift_z1_mm=0.0, k=3):
     for _ in range(k):
         f = film + noise_mm * rng.standard_normal(film.shape)
         f[:, 0, 1] += shift_z1_mm
-        out.append((ids, f, np.full(film.shape, claimed_mm)))
+        out.append((ids, f, np.broadcast_to(claimed_mm**2 * np.eye(2), (*film.shape[:2], 2, 2))))
     return out
 
 
@@ -83,3 +83,25 @@ def test_flags_are_rare_when_nothing_is_wrong(case12):
         pc = precision_check([lsq.residuals_mm], sigma, len(ids), np.full(err.shape, SIGMA_MM), err, len(err), 1.0, 1)
         flags += len(pc.flags)
     assert flags <= 5, (flags, FLAG_P)
+
+
+def test_weights_from_the_detector_make_the_prediction_right_where_a_pooled_sigma_is_not(case12):
+    """Image noise growing off-axis (sigma x (1 + 4 (r / r_max)^2), a lens softer in the corners): the points that
+    carry the largest geometric factors in X and Z also carry the largest noise, so one pooled sigma predicts X and
+    Z 15-28 % too well (measured on paper cases 5, 12 and 17). With the detector's covariances as weights and the
+    prediction made at them (times the variance factor), measured / predicted is inside the joint interval."""
+    cfg, obj, _, ids, film = case12
+    radius = np.hypot(film[..., 0], film[..., 1])
+    sigma = SIGMA_MM * (1 + 4 * (radius / radius.max()) ** 2)  # (N, 2)
+    rng = np.random.default_rng(5)
+    weighted_obs = []
+    for _ in range(4):
+        cov = np.zeros((*film.shape[:2], 2, 2))
+        cov[..., 0, 0] = cov[..., 1, 1] = sigma**2
+        weighted_obs.append((ids, film + sigma[..., None] * rng.standard_normal(film.shape), cov))
+    weighted = modes.evaluate(cfg, CASE, obj, weighted_obs, "image", None)
+    pooled = modes.evaluate(cfg, CASE, obj, [o[:2] for o in weighted_obs], "image", None)
+    assert weighted.weighted and not pooled.weighted
+    assert weighted.verdict.words == "consistent", weighted.verdict.ratio
+    assert pooled.verdict.words == "worse than predicted in XZ", pooled.verdict.ratio
+    assert weighted.precision.hat_over_claimed[0] == pytest.approx(1.0, abs=0.05)  # the weights were right

@@ -17,13 +17,33 @@ from ..camera.exposure import Exposure
 
 @dataclass(frozen=True)
 class Intersection:
-    """points_m: (N, 3); cov_m2: (N, 3, 3) a-priori covariance from the observation sigmas; residuals_mm:
-    (N, 2k) observed - projected film coordinates (x, z per photo); redundancy: 2k - 3 per point."""
+    """points_m: (N, 3); cov_m2: (N, 3, 3) a-priori covariance from the observations' covariances (unit weight
+    when none were given); residuals_mm: (N, 2k) observed - projected film coordinates (x, z per photo);
+    weighted_residuals: (N, 2k) the same whitened by the observations' covariances (sum of squares ~ chi2 with
+    `redundancy` dof per point when they are right); redundancy: 2k - 3 per point."""
 
     points_m: np.ndarray
     cov_m2: np.ndarray
     residuals_mm: np.ndarray
     redundancy: int
+    weighted_residuals: np.ndarray | None = None
+
+    def variance_factor(self) -> float:
+        """sigma0^2 = sum of squared weighted residuals / total redundancy: 1 when the observations' covariances
+        are right; the factor they are off by otherwise."""
+        w = self.weighted_residuals if self.weighted_residuals is not None else self.residuals_mm
+        return float(np.sum(w * w) / (len(w) * self.redundancy))
+
+
+def _whitener(n: int, k: int, sigma_mm, cov_mm2) -> np.ndarray:
+    """(N, k, 2, 2) W with W C W^T = I for each observation's covariance C: the inverse Cholesky factor of
+    cov_mm2 (N, k, 2, 2), or diag(1 / sigma) of sigma_mm (scalar or (N, k, 2))."""
+    if cov_mm2 is not None:
+        return np.linalg.inv(np.linalg.cholesky(np.asarray(cov_mm2, dtype=float)))
+    sig = np.broadcast_to(np.asarray(sigma_mm, dtype=float), (n, k, 2))
+    out = np.zeros((n, k, 2, 2))
+    out[..., 0, 0], out[..., 1, 1] = 1.0 / sig[..., 0], 1.0 / sig[..., 1]
+    return out
 
 
 def _initial_midpoint(exposures: list[Exposure], film_mm: np.ndarray) -> np.ndarray:
@@ -49,37 +69,40 @@ def intersect_lsq(
     sigma_mm: np.ndarray | float = 1.0,
     iterations: int = 10,
     tol_m: float = 1e-10,
+    cov_mm2: np.ndarray | None = None,
 ) -> Intersection:
     """Weighted least-squares intersection of the rays of each point seen on k photos (Gauss-Newton on the
     collinearity equations).
 
-    film_mm: (N, k, 2) observed film (x, z); sigma_mm: scalar or (N, k, 2) standard deviations of the
-    observations (weights 1/sigma^2). The start, the midpoint of the first two rays, lies within the noise of
-    the solution, so a few iterations reach machine precision.
+    film_mm: (N, k, 2) observed film (x, z); weights from cov_mm2 (N, k, 2, 2), each observation's full 2 x 2
+    covariance (the detector's), else from sigma_mm, a scalar or (N, k, 2) standard deviations. The start, the
+    midpoint of the first two rays, lies within the noise of the solution, so a few iterations reach machine
+    precision.
     """
     n, k, _ = film_mm.shape
-    sig = np.broadcast_to(np.asarray(sigma_mm, dtype=float), (n, k, 2)).reshape(n, 2 * k)
+    whiten = _whitener(n, k, sigma_mm, cov_mm2)
     obs = film_mm.reshape(n, 2 * k)
     pts = _initial_midpoint(exposures, film_mm)
 
-    def linearise(p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def linearise(p: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         proj = np.concatenate([e.project_film_mm(p)[0] for e in exposures], axis=1)  # (N, 2k)
         jac = np.concatenate([e.film_jacobian_mm_per_m(p) for e in exposures], axis=1)  # (N, 2k, 3)
-        return obs - proj, jac
+        res = obs - proj
+        aw = np.einsum("nkab,nkbj->nkaj", whiten, jac.reshape(n, k, 2, 3)).reshape(n, 2 * k, 3)
+        rw = np.einsum("nkab,nkb->nka", whiten, res.reshape(n, k, 2)).reshape(n, 2 * k)
+        return res, aw, rw
 
     for _ in range(iterations):
-        res, jac = linearise(pts)
-        aw = jac / sig[..., None]
+        _, aw, rw = linearise(pts)
         normal = np.einsum("nki,nkj->nij", aw, aw)
-        rhs = np.einsum("nki,nk->ni", aw, res / sig)
+        rhs = np.einsum("nki,nk->ni", aw, rw)
         step = np.linalg.solve(normal, rhs[..., None])[..., 0]
         pts = pts + step
         if np.abs(step).max() < tol_m:
             break
-    res, jac = linearise(pts)
-    aw = jac / sig[..., None]
+    res, aw, rw = linearise(pts)
     cov = np.linalg.inv(np.einsum("nki,nkj->nij", aw, aw))
-    return Intersection(points_m=pts, cov_m2=cov, residuals_mm=res, redundancy=2 * k - 3)
+    return Intersection(points_m=pts, cov_m2=cov, residuals_mm=res, redundancy=2 * k - 3, weighted_residuals=rw)
 
 
 def normal_case(e1: Exposure, e2: Exposure, film1_mm: np.ndarray, film2_mm: np.ndarray) -> np.ndarray:

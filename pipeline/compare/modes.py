@@ -3,10 +3,12 @@ predictions (image mode: the detections; comparator mode: N(0, sigma) added to t
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
+from ..accuracy.covariance import rms_sigma_m
 from ..accuracy.prediction import case_seed, predict_case
 from ..adjustment.intersection import intersect_lsq, normal_case
 from ..camera.exposure import case_exposures, is_normal_case
@@ -48,10 +50,19 @@ class ModeResult:
     film_errors_um: np.ndarray  # (4N,) detected - true film coordinates of the first repetition
     repetition_correlation: float = 0.0  # image mode: share of the error variance common to the repetitions
     precision: PrecisionCheck | None = None  # image mode: σ̂ against the detector's own σ and truth
+    weighted: bool = False  # intersection weighted by the detector's covariances, prediction at them
 
 
 # ids (N,), film (N, 2, 2): (x, z) in mm on photo 1 and photo 2, and optionally the detector's sigma of each (N, 2, 2)
 Observation = tuple[np.ndarray, ...]
+
+
+def _covariances(observations: list[Observation]) -> list[np.ndarray] | None:
+    """Each repetition's film covariances (N, 2, 2, 2) when every observation carries finite ones, else None."""
+    covs = [o[2] for o in observations if len(o) > 2]
+    if len(covs) != len(observations) or not all(np.all(np.isfinite(c)) for c in covs):
+        return None
+    return covs
 
 
 def evaluate(
@@ -63,42 +74,63 @@ def evaluate(
     sigma_predict_mm: float | None,
     workers: int | None = None,
 ) -> ModeResult:
-    """Triangulate every repetition, measure against truth and judge against every prediction at
-    `sigma_predict_mm` for the points measured in the first repetition. sigma_predict_mm None: estimate it
-    without truth from these intersections' residuals, and judge with the F interval for its degrees of
-    freedom; a number is taken as known."""
+    """Triangulate every repetition, measure against truth and judge against every prediction for the points
+    measured in the first repetition.
+
+    sigma_predict_mm a number: the image sigma is known (comparator mode): unweighted intersection, predictions
+    at it, chi-square intervals. None (image mode): nothing is known but the photographs. When the detections
+    carry their own 2 x 2 covariances, they weight the intersection and the rigorous prediction is made at them,
+    scaled by the variance factor sigma0^2 estimated from the weighted residuals (the adjustment's a-posteriori
+    factor: 1 when the detector is right); the scalar models get the equivalent sigma0 x RMS(detector sigma).
+    Without covariances sigma is estimated from the unweighted residuals. Either way the interval is F with the
+    residuals' degrees of freedom.
+    """
     case = config.cases[case_index]
     e1, e2 = case_exposures(config, case)
     normal = is_normal_case(e1, e2)
-    err, err456, film_err, residuals, per_rep_var, per_rep_cov = [], [], [], [], [], []
-    for ids, film, *_ in observations:
+    covs = _covariances(observations) if sigma_predict_mm is None else None
+    err, err456, film_err, residuals, raw_residuals, per_rep_var, per_rep_cov = [], [], [], [], [], [], []
+    weighted_sq, redundancy = 0.0, 0
+    first: np.ndarray | None = None
+    for r, (ids, film, *_) in enumerate(observations):
         truth = obj.points_m[ids]
-        lsq = intersect_lsq([e1, e2], film)
+        lsq = intersect_lsq([e1, e2], film, cov_mm2=None if covs is None else covs[r])
         err.append(lsq.points_m - truth)
-        residuals.append(lsq.residuals_mm)
+        residuals.append(lsq.residuals_mm if covs is None else lsq.weighted_residuals)
+        raw_residuals.append(lsq.residuals_mm)
+        weighted_sq += float(np.sum(lsq.weighted_residuals**2))
+        redundancy += len(ids) * lsq.redundancy
         if normal:
             err456.append(normal_case(e1, e2, film[:, 0], film[:, 1]) - truth)
         true_film = np.stack([e1.project_film_mm(truth)[0], e2.project_film_mm(truth)[0]], axis=1)
         film_err.append((film - true_film).ravel())
-        per_rep_var.append(np.einsum("nii->ni", lsq.cov_m2))  # unit weight: the dof do not depend on sigma
+        per_rep_var.append(np.einsum("nii->ni", lsq.cov_m2))  # relative weights: the dof do not depend on scale
         per_rep_cov.append(lsq.cov_m2)
+        first = lsq.cov_m2 if first is None else first
     nu_sigma = None
     k = len(observations)
     k_eff = float(k)
     rho = 0.0
     precision = None
+    variance_factor = 1.0
     if sigma_predict_mm is None:
-        res = np.concatenate(residuals)
-        sigma_predict_mm, nu_sigma = sigma_from_residuals_mm(res, redundancy=1), len(res)
+        if covs is None:
+            sigma_predict_mm = sigma_from_residuals_mm(np.concatenate(residuals), redundancy=1)
+        else:
+            variance_factor = weighted_sq / redundancy
+            sigma_predict_mm = math.sqrt(variance_factor) * float(np.sqrt(np.mean(np.concatenate(
+                [np.diagonal(c, axis1=-2, axis2=-1).ravel() for c in covs]))))  # fmt: skip
+        nu_sigma = float(redundancy)
         # shared noise makes the repetitions worth fewer: scale every degree of freedom by K_eff / K, the
         # effective number for sums of squares (both the measured RMS and sigma-hat are)
         rho = repetition_correlation(residuals, [o[0] for o in observations])
         k_eff = effective_repetitions(k, rho)
         nu_sigma = nu_sigma * k_eff / k
-        claimed = [o[2].ravel() for o in observations if len(o) > 2]
-        claimed = np.concatenate(claimed) if claimed and np.all(np.isfinite(np.concatenate(claimed))) else None
+        claimed = None
+        if covs is not None:
+            claimed = np.concatenate([np.sqrt(np.diagonal(c, axis1=-2, axis2=-1)).ravel() for c in covs])
         film_err_all = np.concatenate(film_err)
-        precision = precision_check(residuals, sigma_predict_mm, nu_sigma, claimed, film_err_all,
+        precision = precision_check(raw_residuals, sigma_predict_mm, nu_sigma, claimed, film_err_all,
                                     len(film_err_all) * k_eff / k, k_eff, k)  # fmt: skip
     all_err = np.concatenate(err)
     measured = np.sqrt(np.mean(all_err**2, axis=0)) * 1e3
@@ -108,9 +140,12 @@ def evaluate(
     mask[ids0] = True
     pred = predict_case(config, case, obj, case_seed(config, case_index), workers, sigma_mm=sigma_predict_mm,
                         measured=mask)  # fmt: skip
+    predicted = dict(pred.sigma_mm)
+    if covs is not None:  # the rigorous prediction at the detector's own covariances, times the variance factor
+        predicted["covariance"] = rms_sigma_m(variance_factor * first) * 1e3
     nu = np.sum([effective_dof(v) for v in per_rep_var], axis=0) * k_eff / k
     corr_ss = sum_of_squares_correlation(np.concatenate(per_rep_cov))
-    verdict = judge(measured, pred.sigma_mm["covariance"], nu, nu_sigma=nu_sigma, corr_ss=corr_ss)
+    verdict = judge(measured, predicted["covariance"], nu, nu_sigma=nu_sigma, corr_ss=corr_ss)
     return ModeResult(
         mode=mode,
         repetitions=len(observations),
@@ -119,13 +154,14 @@ def evaluate(
         measured_eq456_mm=measured456,
         sigma_image_um=sigma_predict_mm * 1e3,
         sigma_image_truth_um=sigma_from_truth_mm(np.concatenate(film_err), 0.0) * 1e3,
-        predicted_mm=pred.sigma_mm,
+        predicted_mm=predicted,
         verdict=verdict,
         errors_mm=err[0] * 1e3,
         ids=ids0,
         film_errors_um=film_err[0] * 1e3,
         repetition_correlation=rho,
         precision=precision,
+        weighted=covs is not None,
     )
 
 

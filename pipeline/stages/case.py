@@ -88,7 +88,7 @@ def _stage_render(config: Config, ci: int, folder: Path, get_renderer) -> None:
                               config.render.roi, get_renderer)  # fmt: skip
 
 
-_TABLE_KEYS = ("target_id", "x_mm", "z_mm", "sigma_x_um", "sigma_z_um")
+_TABLE_KEYS = ("target_id", "x_mm", "z_mm", "sigma_x_um", "sigma_z_um", "rho_xz")
 
 
 def _table(rows: list[dict[str, object]]) -> dict[str, np.ndarray]:
@@ -107,8 +107,9 @@ def _read_table(path: Path) -> dict[str, np.ndarray]:
 
 
 def observations(tables: list[dict[str, np.ndarray]]):
-    """(ids (N,), film (N, 2, 2), film sigma (N, 2, 2)) for the targets detected on both photos of a pair of
-    detection tables: (x, z) in mm on photo 1 and photo 2, and the detector's own standard deviations of them."""
+    """(ids (N,), film (N, 2, 2), film covariance (N, 2, 2, 2)) for the targets detected on both photos of a pair
+    of detection tables: (x, z) in mm on photo 1 and photo 2, and the detector's own 2 x 2 covariance of each
+    (mm^2; NaN for tables without it)."""
     a, b = tables
     ids = np.intersect1d(a["target_id"], b["target_id"])
     ia = {t: i for i, t in enumerate(a["target_id"])}
@@ -118,9 +119,15 @@ def observations(tables: list[dict[str, np.ndarray]]):
     film = np.stack(
         [np.column_stack([a["x_mm"][ka], a["z_mm"][ka]]), np.column_stack([b["x_mm"][kb], b["z_mm"][kb]])], axis=1
     )
-    sigma_um = np.stack([np.column_stack([a["sigma_x_um"][ka], a["sigma_z_um"][ka]]),
-                         np.column_stack([b["sigma_x_um"][kb], b["sigma_z_um"][kb]])], axis=1)  # fmt: skip
-    return ids, film.reshape(len(ids), 2, 2), sigma_um.reshape(len(ids), 2, 2) * 1e-3
+    cov = np.stack([_film_cov(a, ka), _film_cov(b, kb)], axis=1)
+    return ids, film.reshape(len(ids), 2, 2), cov.reshape(len(ids), 2, 2, 2)
+
+
+def _film_cov(table: dict[str, np.ndarray], rows: np.ndarray) -> np.ndarray:
+    """(n, 2, 2) film covariance in mm^2 of the table's rows, from sigma_x_um, sigma_z_um and rho_xz."""
+    sx, sz = table["sigma_x_um"][rows] * 1e-3, table["sigma_z_um"][rows] * 1e-3
+    cxz = table["rho_xz"][rows] * sx * sz
+    return np.stack([np.stack([sx * sx, cxz], -1), np.stack([cxz, sz * sz], -1)], -2)
 
 
 class _Detector:
