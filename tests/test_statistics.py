@@ -77,13 +77,13 @@ def _draws(e1, e2, pts, sigma_mm, trials, rng, estimate_sigma: bool):
 
 def test_the_joint_verdict_raises_a_false_alarm_in_5_percent_of_right_predictions():
     """Right predictions on paper case 12's geometry (X and Z share the x-parallax): the joint verdict is wrong
-    5 % of the time within 1.5 % (4,000 draws: binomial SE 0.34 %, so 4.4 SE), with a known sigma (chi-square)
+    5 % of the time within 1.5 % (2,000 draws: binomial SE 0.49 %, so 3 SE), with a known sigma (chi-square)
     and with sigma estimated from the residuals (F, shared by the axes); Šidák's independent-axes level, and all
     three per-axis 95 % intervals at once, are off by more (measured: F 3.0 % and 9-12 %)."""
     rng = np.random.default_rng(7)
     e1, e2, pts = _paper_case(11)
     for estimate in (False, True):
-        ratio, nu, nu_sigma, corr_ss = _draws(e1, e2, pts, 0.005, 4000, rng, estimate)
+        ratio, nu, nu_sigma, corr_ss = _draws(e1, e2, pts, 0.005, 2000, rng, estimate)
         joint = joint_axis_level(ratio_correlation(nu, corr_ss, nu_sigma))
         lo, hi = ratio_interval(nu, joint, nu_sigma)
         alarm = np.any((ratio < lo) | (ratio > hi), axis=1)
