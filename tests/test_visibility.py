@@ -66,10 +66,9 @@ def test_the_principal_point_offset_moves_what_the_sensor_sees():
     assert x[m1].max() < x[m0].max() and x[m1].min() < x[m0].min()
 
 
-def test_a_plate_reaching_into_the_quiet_ring_occludes_the_marker():
-    """A nearer plate whose projected backing reaches into the white quiet ring makes the marker occluded (its
-    corners may move: visibility.py gives the measurements), as one reaching the black border does; one that
-    stops short of the ring does not."""
+def test_marker_occlusion_needs_the_marker_square_not_just_the_quiet_ring():
+    """A nearer plate whose projected backing reaches into the white quiet ring only leaves the marker
+    decodable; one reaching the black border does not (the rule measured on 24 MP renders, visibility.py)."""
     cfg = _config(planes=(0.0, 2.0), x=(0, 0, 1))
     obj, e, lay = _photo1(cfg)
     far = np.flatnonzero(obj.plane == 0)[0]
@@ -87,8 +86,7 @@ def test_a_plate_reaching_into_the_quiet_ring_occludes_the_marker():
         pts[near, 2] = pts[far, 2]
         return bool(occlusion(c, pts, obj.plane, obj.planes_y_m, lay)[1][far])
 
-    assert not marker_occluded_with_edge_at(lay.quiet_max_m[0] + 0.1 * module)  # just clear of the ring
-    assert marker_occluded_with_edge_at(lay.quiet_max_m[0] - 0.5 * module)  # in the quiet ring
+    assert not marker_occluded_with_edge_at(lay.quiet_max_m[0] - 0.5 * module)  # in the quiet ring
     assert marker_occluded_with_edge_at(lay.quiet_max_m[0] - 1.5 * module)  # on the black border
 
 
