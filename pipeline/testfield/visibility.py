@@ -162,10 +162,13 @@ def occlusion(
     centre_m: (3,) projection centre; points_m: (N, 3) target points; plane: (N,) plane index. Exact for plates
     in planes Y = const (see `occluders_on_target_plane`): the disc is hidden when the nearest point of a
     projected occluding backing plate lies within its radius, the marker when a projected plate overlaps the
-    marker square itself (black border included). A plate that reaches only into the white quiet ring leaves the
-    marker decodable: on the 24 MP renders of configs/modern_camera.yaml all 21 markers whose quiet square was
-    covered by 1.4-3.6 % (the ring only) decoded, and none of the 36 whose marker square was touched (7-100 %).
-    Returns disc_occluded (N,), marker_occluded (N,) bool.
+    marker square itself (black border included). A plate that reaches only into the white quiet ring usually
+    leaves the marker usable: on the 24 MP renders of configs/modern_camera.yaml all 21 markers whose quiet square
+    was covered by 1.4-3.6 % (the ring only) were measured, and none of the 36 whose marker square was touched; on
+    paper cases 1-8 this rule predicted the measured counts exactly in six cases, where counting ring overlaps as
+    occlusion missed 10-49 measured targets in six. The exception: on paper cases 6 and 7 four of eight
+    ring-covered markers had their corners moved by the black occluder and their discs rejected (the run report
+    lists them with the rejection). Returns disc_occluded (N,), marker_occluded (N,) bool.
     """
     n = len(points_m)
     disc = np.zeros(n, dtype=bool)
