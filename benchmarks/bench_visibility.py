@@ -24,7 +24,8 @@ from pipeline.testfield.visibility import REASONS, stereo_measurability
 def main(config_path: str, run_dir: str) -> None:
     config, run = load_config(config_path), Path(run_dir)
     obj, layout = build_test_object(config.test_object), plate_layout(config.test_object)
-    print(f"{'case':>9}  {'predicted per plane':>19}  {'detected per plane':>18}  differing ids (reason if predicted hidden)")
+    head = f"{'case':>9}  {'predicted per plane':>19}  {'detected per plane':>18}"
+    print(head + "  differing ids (reason if predicted hidden)")
     for case in config.cases:
         tables = [run / "cases" / case.name / f"station{k}" / "detections.csv" for k in (1, 2)]
         if not all(t.is_file() for t in tables):
