@@ -55,10 +55,10 @@ MODE_TEXT = {
     "image": "image mode: the detections as they are; predictions at the image σ estimated without truth from the "
     "intersection residuals (y-parallaxes); interval from F(ν, ν_σ), its degrees of freedom scaled by the "
     "repetitions' effective number K / (1 + (K − 1) ρ²) (sums of squares), ρ their shared share of the residual "
-    "variance; verdict: the joint test over the three axes (Šidák, per axis at 0.95^(1/3))",
+    "variance; verdict: one joint 95 % test over the three axes, their correlation included (docs/compare.md)",
     "comparator": "comparator mode: N(0, σ) added to the detected film coordinates (the paper's simulation through "
-    "real images); predictions at √(σ² + σ̂²), σ̂ the detector's own error; interval from χ²_ν; verdict: the joint "
-    "test over the three axes (Šidák)",
+    "real images); predictions at √(σ² + σ̂²), σ̂ the detector's own error; interval from χ²_ν; verdict: one joint "
+    "95 % test over the three axes",
 }
 
 
@@ -93,7 +93,7 @@ def _mode_table(outcomes, mode: str) -> list[str]:
     out = [f"### {MODE_TEXT[mode]}", ""]
     out.append(
         "| case | points × reps | σ used (µm) | σ vs truth (µm) | measured X / Y / Z (mm) | covariance X / Y / Z (mm) "
-        "| measured / covariance | 95 % interval per axis | joint 95 % (Šidák) | p | verdict |"
+        "| measured / covariance | 95 % interval per axis | joint 95 % interval | p | verdict |"
     )
     out.append("|---|---|---|---|---|---|---|---|---|---|---|")
     for o in rows:
