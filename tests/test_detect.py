@@ -10,7 +10,7 @@ import pytest
 
 from pipeline.camera.model import CameraModel
 from pipeline.config import TestObjectConfig as _TestObjectConfig
-from pipeline.detect import bound, conics, disc_fit
+from pipeline.detect import bound, conics, disc_fit, markers
 from pipeline.detect.detector import detect_image
 from pipeline.detect.images import load_image, tone_map_u8
 from pipeline.detect.markers import decode_markers
@@ -322,3 +322,22 @@ def test_a_marker_decodes_exactly_when_its_square_is_inside_the_image(layout, mo
             u8, _, _ = tone_map_u8(synthetic.synthetic_image((h, w), layout, [plate]))
             _, ids = decode_markers(u8, layout, DetectSettings())
             assert (ids == [3]) is decodes, f"marker square {inside_px} px inside, centre {centre}"
+
+
+def test_three_corners_still_predict_the_disc_when_one_corner_is_moved(layout):
+    """A nearer plate reaching into the quiet ring can move one ArUco corner by a few pixels (paper cases 6-9):
+    the homography's disc is then off, but the disc that the other three corners predict is not. With exact
+    corners every three-corner prediction is the disc itself (fronto-parallel: affine is exact)."""
+    px_per_m = 400.0
+    h = synthetic.fronto_parallel((250.3, 180.7), px_per_m)
+    corners = markers.apply_h(h, markers.marker_corners_plate_m(layout))
+    centre, m = conics.ellipse_from_conic(conics.circle_image_conic(h, layout.disc_radius_m))
+    for c, mm in markers.leave_one_out_discs(corners, layout):
+        assert np.allclose(c, centre, atol=1e-9) and np.allclose(mm, m, atol=1e-9)
+    moved = corners.copy()
+    moved[1] += (-2.5, -3.5)  # top-right, as measured on paper case 6
+    c_h, _ = conics.ellipse_from_conic(conics.circle_image_conic(markers.homography_image_from_plate(moved, layout),
+                                                                 layout.disc_radius_m))  # fmt: skip
+    assert np.hypot(*(c_h - centre)) > 1.0  # the homography's disc moves
+    c_3, m_3 = markers.leave_one_out_discs(moved, layout)[1]  # the moved corner left out
+    assert np.allclose(c_3, centre, atol=1e-9) and np.allclose(m_3, m, atol=1e-9)

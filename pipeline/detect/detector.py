@@ -34,8 +34,15 @@ from .conics import (
 )
 from .disc_fit import ANISOTROPY_SIGMAS, DiscFit, fit_disc
 from .images import tone_map_u8
-from .markers import apply_h, decode_markers, homography_image_from_plate, marker_levels, pose_homography
-from .rejection import rejection_reason
+from .markers import (
+    apply_h,
+    decode_markers,
+    homography_image_from_plate,
+    leave_one_out_discs,
+    marker_levels,
+    pose_homography,
+)
+from .rejection import PREDICTION_TESTS, rejection_reason
 from .settings import DEFAULT_SETTINGS, DetectSettings
 
 
@@ -84,6 +91,7 @@ class _Candidate:
     m0: np.ndarray
     marker_contrast: float
     decisive: bool
+    corners: np.ndarray  # (4, 2) the marker's corners, ideal pixels
 
 
 def _corrected_centre(fit: DiscFit, cand: _Candidate, layout: PlateLayout, camera: CameraModel | None,
@@ -199,7 +207,7 @@ def detect_image(
             pose = pose_homography(c_ideal, layout, camera.k_matrix)
             if pose is not None:
                 h_ecc, decisive = pose
-        candidates.append(_Candidate(i, h_ecc, fit, centre0, m0, white_m - black_m, decisive))
+        candidates.append(_Candidate(i, h_ecc, fit, centre0, m0, white_m - black_m, decisive, c_ideal))
 
     fits_ok = [c.fit.residual_rms for c in candidates if c.fit.converged and np.isfinite(c.fit.residual_rms)]
     noise = float(np.median(fits_ok)) if fits_ok else float("nan")
@@ -216,8 +224,15 @@ def detect_image(
             continue
         uv = to_image(centre[None])[0]
         reason = rejection_reason(fit, cand.centre0, cand.m0, cand.marker_contrast, noise, settings)
+        if reason is not None and reason.test in PREDICTION_TESTS:
+            # the fit disagrees with the marker's prediction: a corner moved by a partly covered quiet ring
+            # misplaces the whole homography, so judge the fit against each three-corner prediction as well
+            for centre_alt, m_alt in leave_one_out_discs(cand.corners, layout):
+                if rejection_reason(fit, centre_alt, m_alt, cand.marker_contrast, noise, settings) is None:
+                    reason = None
+                    break
         if reason is not None:
-            rejections.append(Rejection(cand.target_id, float(uv[0]), float(uv[1]), reason))
+            rejections.append(Rejection(cand.target_id, float(uv[0]), float(uv[1]), reason.text))
             continue
         cov_px2 = fit.cov_px2
         if distorted is not None:  # the covariance in image pixels: through d(image px) / d(ideal px)

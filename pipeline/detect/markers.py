@@ -31,6 +31,29 @@ def homography_image_from_plate(corners_px: np.ndarray, layout: PlateLayout) -> 
     return h / h[2, 2]
 
 
+def leave_one_out_discs(corners_px: np.ndarray, layout: PlateLayout) -> list[tuple[np.ndarray, np.ndarray]]:
+    """The disc ellipse (centre (2,), M (2, 2)) predicted from each three of the four marker corners (4, 2) by the
+    affine map they fix, one per corner left out. A nearer plate reaching into the white quiet ring can merge with
+    the marker's black border and move one corner by 2.5-4.7 px (paper cases 6-9), which moves the homography's
+    disc by 7-9 px; the three good corners still predict it (an affine map over a marker is within a few hundredths
+    of a pixel of the perspective one at these scales)."""
+    plate = marker_corners_plate_m(layout)
+    out = []
+    for drop in range(4):
+        keep = [i for i in range(4) if i != drop]
+        src = np.column_stack([plate[keep], np.ones(3)])
+        affine = np.linalg.solve(src, np.asarray(corners_px, dtype=float)[keep]).T  # (2, 3): image = A [a, b, 1]
+        out.append((affine[:, 2].copy(), _sym_sqrt(affine[:, :2] @ affine[:, :2].T) * layout.disc_radius_m))
+    return out
+
+
+def _sym_sqrt(a: np.ndarray) -> np.ndarray:
+    """The symmetric positive square root of a (2, 2) positive-definite matrix: the ellipse {c + M n : |n| = 1} that
+    an affine map L sends the unit circle to has M = sqrt(L L^T)."""
+    w, v = np.linalg.eigh(a)
+    return v @ np.diag(np.sqrt(np.maximum(w, 0.0))) @ v.T
+
+
 def apply_h(h: np.ndarray, pts: np.ndarray) -> np.ndarray:
     """(N, 2) points mapped by a (3, 3) homography."""
     p = np.column_stack([pts, np.ones(len(pts))]) @ h.T
