@@ -10,14 +10,13 @@ import numpy as np
 
 from ..camera.exposure import case_exposures, is_normal_case
 from ..config import AXES, CaseConfig, Config, PublishedCase
-from ..detect.settings import DetectSettings
+from ..detect.settings import DEFAULT_SETTINGS as DETECTOR  # whose margins decide what is measurable
 from ..testfield.grid import TestObject, build_test_object
 from ..testfield.plates import plate_layout
 from ..testfield.visibility import StereoMeasurability, stereo_measurability, stereo_view
 from . import abdel_aziz as accuracy
 from .covariance import intersection_covariance_m2, rms_sigma_m
 
-DETECTOR = DetectSettings()  # whose margins decide what is measurable
 # Methods in the order they appear in comparison.csv and the report.
 METHODS = ("present", "proposed", "integration", "simulation", "covariance")
 

@@ -87,7 +87,7 @@ def content_hash(config: Config, case_index: int, exposure_index: int, variant: 
 
 
 def render_exposure_to(folder: Path, renderer: Renderer, exposure: Exposure, seed_seq, roi: bool, digest: str,
-                       linear_digest: str, progress=None) -> dict:  # fmt: skip
+                       linear_digest: str, truth_digest: str, progress=None) -> dict:  # fmt: skip
     """Render one exposure into `folder` (image.exr, linear.exr unless the sensor is ideal, image.png,
     truth.csv, then render.json last, so a killed render leaves no stamp and is redone). Returns the
     render.json record."""
@@ -113,6 +113,7 @@ def render_exposure_to(folder: Path, renderer: Renderer, exposure: Exposure, see
     record = {
         "hash": digest,
         "linear_hash": linear_digest,
+        "truth_hash": truth_digest,
         "linear_file": linear_name,
         "variant": renderer.variant,
         "libllvm": renderer.choice.libllvm,
@@ -202,11 +203,12 @@ def update_exposure(folder: Path, config: Config, case_index: int, exposure_inde
     linear_digest = linear_hash(config, case_index, exposure_index, variant, roi)
     if not overwrite and has_linear(folder, linear_digest):
         resensor_exposure_to(folder, config, case_index, exposure_index, digest)
-        rewrite_truth(folder, config, exposure, truth_digest)
+        if (_record(folder) or {}).get("truth_hash") != truth_digest:  # truth.csv kept from the earlier render
+            rewrite_truth(folder, config, exposure, truth_digest)
         return "sensor"
+    # the render writes truth.csv from the current visibility code: its record carries the truth hash already
     render_exposure_to(folder, get_renderer(), exposure, exposure_seed(config, case_index, exposure_index), roi,
-                       digest, linear_digest, progress)  # fmt: skip
-    rewrite_truth(folder, config, exposure, truth_digest)
+                       digest, linear_digest, truth_digest, progress)  # fmt: skip
     return "rendered"
 
 

@@ -9,7 +9,7 @@ import numpy as np
 
 from ...camera.exposure import Exposure
 from ...camera.model import CameraModel
-from ...detect.settings import DetectSettings
+from ...detect.settings import DEFAULT_SETTINGS as DETECTOR  # whose margins decide what is measurable
 from ...testfield.grid import TestObject
 from ...testfield.plates import PlateLayout, disc_rim_m, plate_points_m, rect_ab
 from ...testfield.visibility import REASONS, in_format, measurability
@@ -18,7 +18,6 @@ TRUTH_COLUMNS = (
     "target_id", "plane", "X_m", "Y_m", "Z_m", "u_px", "v_px", "visible",
     "in_format", "in_image", "disc_occluded", "marker_occluded", "depth_m", "decodable", "reason",
 )  # fmt: skip
-DETECTOR = DetectSettings()  # whose margins decide what is measurable
 
 
 def _pixel_of(uv: np.ndarray, film: CameraModel) -> tuple[np.ndarray, np.ndarray]:
