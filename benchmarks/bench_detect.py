@@ -223,11 +223,12 @@ def analytic(layout, args, blur, variance, noise_fn, source) -> None:
             f"{img.size / 1e6 / max(secs / (seeds * (radii.index(rho) + 1)), 1e-9):.1f}"
         )
     var1 = lambda mu: np.full_like(np.asarray(mu, float), 0.02**2)  # noqa: E731
-    print("\n# Cramér–Rao bound, closed form vs numeric from the rendering model (sigma_n 0.02, contrast 1)")
+    print("\n# Cramér–Rao bound: exact pixel-area Fisher information vs the independent rim integral (sigma_n 0.02)")
     for rho, b in ((22.0, 0.0), (22.0, 0.7), (60.0, 0.7), (40.0, 1.5)):
-        cf = bound.crlb_closed_form_px(rho, 1.0, 0.02, b)
-        nu = bound.crlb_numeric_px(layout, rho, b, var1)
-        print(f"radius {rho:.0f} px, blur {b} px: closed {cf:.5f}, numeric {nu:.5f} px ({100 * (cf / nu - 1):+.1f} %)")
+        ex = bound.crlb_disc_px(rho, 0.0, 1.0, b, var1)
+        rim = math.sqrt(np.trace(bound.crlb_edge_integral_cov_px2((0.0, 0.0), (rho, rho), 0.0, b, 0.02)) / 2)
+        diff = 100 * (ex / rim - 1)
+        print(f"radius {rho:.0f} px, blur {b} px: exact {ex:.5f}, rim integral {rim:.5f} px ({diff:+.2f} %)")
 
     print("\n# Eccentricity of a tilted plate (radius 150 px, c 3000 px, blur 0.7), error |detected - true| px")
     for tilt in (10.0, 25.0, 40.0):
@@ -313,7 +314,7 @@ def paper_exposures(config, layout, selection, blur, variance, noise_fn) -> None
                   if -400 < p.centre_px[0] < film.width_px + 600
                   and -400 < p.centre_px[1] < film.height_px + 400]  # fmt: skip
         clean = synthetic.synthetic_image((film.height_px, film.width_px), layout, plates, blur_sigma_px=blur, fine=16)
-        crlb = lambda r: bound.crlb_disc_px(r, 0.0, 1.0, blur, variance)  # noqa: E731
+        crlb = lambda c, m: bound.crlb_disc_cov_px2(c, m, 0.0, 1.0, blur, variance)  # noqa: E731
         out = []
         for k, image in enumerate((clean, None)):
             if image is None:

@@ -159,12 +159,12 @@ class RenderConfig(_Model):
 
     spp: int = Field(default=4, ge=1, le=1024, description="samples per pixel, a power of two")
     edge_spp: int = Field(
-        default=1024,
+        default=4096,
         ge=0,
         le=16384,
         description="samples per pixel on the pixels a disc rim crosses (a power of two; 0 or <= spp: off). "
         "Only they carry the render's sampling noise and the centre information, so a few percent of the "
-        "pixels take it from 0.013 px to below the sensor's bound (docs/render.md)",
+        "pixels take it from 0.013 px to a quarter of the sensor's bound (docs/render.md)",
     )
     sampler: Literal["net", "independent"] = Field(
         default="net",

@@ -79,7 +79,7 @@ def test_noisy_centres_reach_the_cramer_rao_bound_and_the_covariance_is_honest(l
         errs.append(_errors(res, plates))
         sig += [np.sqrt(np.diag(d.cov_px2)) for d in res.detections]
     err = np.concatenate(errs)
-    crlb = bound.crlb_closed_form_px(rho, 1.0, sigma_n, blur)
+    crlb = bound.crlb_disc_px(rho, 0.0, 1.0, blur, lambda mu: np.full_like(mu, sigma_n**2))
     rms = np.sqrt((err**2).mean(axis=0))
     # 72 samples per axis: the RMS has ~8 % relative standard error; 1.5x is the done-when line
     assert rms.max() <= 1.5 * crlb, (rms, crlb)
@@ -141,13 +141,26 @@ def test_weighted_fit_reaches_the_bound_under_photon_noise(layout):
     assert float(np.sqrt(np.mean(np.square(sig)))) == pytest.approx(rms[True], rel=0.2)
 
 
-def test_closed_form_crlb_agrees_with_the_numeric_one_from_the_rendering_model(layout):
+def test_exact_crlb_agrees_with_an_independent_rim_integral():
+    """crlb_disc_cov_px2 (pixel sums of disc_model's Fisher information, all eight parameters) against the
+    rim integral of the pixel box ⊗ Gaussian (position only), for circles and tilted ellipses with and
+    without blur: within 0.5 % (measured 0.02-0.22 %). The Gaussian stand-in for box ⊗ blur it replaces was
+    2-7 % off."""
     var = lambda mu: np.full_like(np.asarray(mu, dtype=float), 0.02**2)  # noqa: E731
-    for rho, blur in ((22.0, 0.0), (22.0, 0.7), (40.0, 1.5)):
-        closed = bound.crlb_closed_form_px(rho, 1.0, 0.02, blur)
-        assert bound.crlb_disc_px(rho, 0.0, 1.0, blur, var) == pytest.approx(closed, rel=1e-3)
-        # the Gaussian line-spread approximation of box (x) blur: within 5 % (measured 1-4 %)
-        assert bound.crlb_numeric_px(layout, rho, blur, var) == pytest.approx(closed, rel=0.05)
+    centre = np.array([0.123, 0.377])
+    for a, b, angle, blur in ((22, 22, 0.0, 0.0), (22, 22, 0.0, 0.7), (22, 15.5, 0.4, 0.7), (40, 20, 1.0, 0.0),
+                              (10, 10, 0.0, 0.7), (60, 60, 0.0, 1.5)):  # fmt: skip
+        rot = np.array([[math.cos(angle), -math.sin(angle)], [math.sin(angle), math.cos(angle)]])
+        m = rot @ np.diag([a, b]) @ rot.T
+        exact = bound.crlb_disc_cov_px2(centre, m, 0.0, 1.0, blur, var)
+        ref = bound.crlb_edge_integral_cov_px2(centre, (a, b), angle, blur, 0.02)
+        np.testing.assert_allclose(np.sqrt(np.diag(exact)), np.sqrt(np.diag(ref)), rtol=5e-3)
+    # the default sensor (no blur, photon noise) at rho = 22 px: the exact bound is below the Gaussian stand-in's
+    from pipeline.config import SensorConfig
+    from pipeline.imaging.sensor import noise_model
+
+    blur, variance = noise_model(SensorConfig())
+    assert bound.crlb_disc_px(22.0, 0.0, 1.0, blur, variance) == pytest.approx(0.000462, rel=0.01)
 
 
 @pytest.mark.parametrize("axis", ["vertical", "horizontal"])

@@ -175,15 +175,17 @@ def test_quick_run_end_to_end(quick_run):
     # the detector's precision per exposure, from the run's own detections (no second detection)
     summary = _rows(out / "detect_summary.csv")
     assert len(summary) == 4 and all(s["error"] == "" for s in summary)
-    bound_of = crlb_of(load_config(QUICK))  # per-axis bound of a disc of a given radius in these images
+    bound_of = crlb_of(load_config(QUICK))  # (2, 2) bound of a disc of a given image ellipse in these images
     num = den = 0.0
     for s in summary:
         assert s["n_found"] == s["n_visible"] and s["n_misidentified"] == "0" and s["n_false"] == "0"
         n, ratio, crlb = int(s["n_found"]), float(s["rms_over_crlb"]), float(s["crlb_px"])
         # the image's bound is the RMS of its targets' bounds, which shrink as the disc grows: it lies between
-        # the bounds of its largest and its smallest detected disc (1e-6: the CSV's 6 decimals)
+        # the bounds of its largest and its smallest detected disc (2 %: a disc's bound moves with its sub-pixel
+        # phase and shape by up to 1.5 %)
         radii = [float(d["radius_px"]) for d in _rows(out / "cases" / s["case"] / s["exposure"] / "detections.csv")]
-        assert bound_of(max(radii)) - 1e-6 <= crlb <= bound_of(min(radii)) + 1e-6, (s["case"], s["exposure"])
+        per_axis = [math.sqrt(np.trace(bound_of(np.zeros(2), r * np.eye(2))) / 2) for r in (max(radii), min(radii))]
+        assert per_axis[0] * 0.98 <= crlb <= per_axis[1] * 1.02, (s["case"], s["exposure"])
         # one image's RMS over 2n coordinates has a relative standard error of 1 / sqrt(4n) (11 % for the
         # 19 targets of case 17 station 1): each image within 3 of them of the 1.5 done-when line ...
         assert ratio <= 1.5 * (1 + 3 / math.sqrt(4 * n))

@@ -1,4 +1,13 @@
-"""Cramér–Rao bounds of a disc centre for the sensor model in use (docs/detect.md, "precision")."""
+"""Cramér–Rao bounds of a disc centre for the sensor model in use (docs/detect.md, "precision").
+
+The bound is the exact pixel-area Fisher information of the disc: every pixel's mean is the disc's radiance
+integrated over the pixel's area after the optics' Gaussian blur (disc_fit.disc_model, which is that integral
+for a straight edge at each pixel), its variance the sensor's at that mean, and the information
+Σ_pixels ∇μ ∇μᵀ / Var(μ) over all eight parameters of the disc (centre, shape, background, contrast, edge
+width), so an ellipse of any tilt and the nuisance parameters are in it. Why not the closed form
+σ² = 1 / (π ρ ΔI² J) with a Gaussian line-spread function of variance σb² + 1/12: the box ⊗ Gaussian is not a
+Gaussian, and the stand-in was 7 % too high without blur (0.00253 against 0.00236 px at ρ = 22 px, white noise
+0.02), so RMS / CRLB read 7 % better than it was."""
 
 from __future__ import annotations
 
@@ -7,55 +16,103 @@ import math
 import numpy as np
 from scipy.special import ndtr
 
-from ..imaging import synthetic
 from ..imaging.sensor import noise_model as of_sensor
-from ..testfield.plates import PlateLayout, scene_description
+from ..testfield.plates import scene_description
+from .disc_fit import disc_model_jacobian
+
+# the edge width below which it is taken as known (zero): there the model's derivative in it vanishes, and an
+# unblurred render has no edge width to estimate
+_SHARP_PX = 0.05
 
 
-def crlb_closed_form_px(radius_px: float, contrast: float, noise_sigma: float, blur_sigma_px: float) -> float:
-    """DESIGN.md's Cramér–Rao bound per axis for a disc centre under white Gaussian noise:
-    sigma >= (sigma_n / dI) / sqrt(pi rho J), J = 1 / (2 sqrt(pi) sqrt(sigma_b^2 + 1/12)) (the integral of the
-    squared line-spread function of the pixel box convolved with the Gaussian blur, taken as a Gaussian)."""
-    j = 1.0 / (2.0 * math.sqrt(math.pi) * math.sqrt(blur_sigma_px**2 + 1.0 / 12.0))
-    return (noise_sigma / contrast) / math.sqrt(math.pi * radius_px * j)
+def disc_fisher(params: np.ndarray, variance, jt: np.ndarray | None = None) -> np.ndarray:
+    """(8, 8) Fisher information of the disc parameters (cu, cv, m11, m12, m22, b, a, w) of disc_model, summed
+    over every pixel (centres at integers) the edge reaches: the disc's box plus 6 edge widths and 3 px.
+    variance(mu) (N,) -> (N,) is the pixel variance at mean mu. jt as in disc_fit (None: fit coordinates are
+    pixels)."""
+    centre = params[:2]
+    m = np.array([[params[2], params[3]], [params[3], params[4]]])
+    half = np.abs(m).sum(axis=1) + 6.0 * max(params[7], 0.5) + 3.0
+    if jt is not None:  # the window in fit coordinates covers at least the pixel window
+        half = half * max(1.0, float(np.abs(jt).sum(axis=0).max()))
+    lo, hi = np.floor(centre - half).astype(int), np.ceil(centre + half).astype(int)
+    vv, uu = np.mgrid[lo[1] : hi[1] + 1, lo[0] : hi[0] + 1]
+    u, v = uu.ravel().astype(float), vv.ravel().astype(float)
+    # pixels deep inside the disc carry no information on its edge (and the one at its centre has no edge normal)
+    reach = 6.0 * max(params[7], 0.5) + 3.0
+    y = np.linalg.solve(m, np.vstack([u - centre[0], v - centre[1]]))
+    keep = np.hypot(*y) >= 1.0 - reach / float(np.linalg.eigvalsh(m)[0])
+    u, v = u[keep], v[keep]
+    mu, jac = disc_model_jacobian(params, u, v, jt)
+    var = np.asarray(variance(mu), dtype=float)
+    w = 1.0 / np.maximum(var, 1e-300)
+    return (jac * w[:, None]).T @ jac
+
+
+def crlb_disc_cov_px2(
+    centre_px: np.ndarray, m_px: np.ndarray, background: float, contrast: float, blur_sigma_px: float, variance
+) -> np.ndarray:
+    """(2, 2) Cramér–Rao bound on the centre of an elliptical disc {centre + M n : |n| = 1} (centre (2,), M
+    (2, 2) symmetric, pixels) under the sensor's variance(mu), with every other disc parameter unknown (the
+    edge width only when the blur is not ~0)."""
+    params = np.array([centre_px[0], centre_px[1], m_px[0, 0], m_px[0, 1], m_px[1, 1], background, contrast,
+                       blur_sigma_px])  # fmt: skip
+    info = disc_fisher(params, variance)
+    keep = 8 if blur_sigma_px > _SHARP_PX else 7
+    try:
+        return np.linalg.inv(info[:keep, :keep])[:2, :2]
+    except np.linalg.LinAlgError:
+        return np.full((2, 2), np.inf)
+
+
+# sub-pixel phases the per-radius bound averages over: the bound of one disc depends on where its edge
+# falls on the grid by ~0.1 % for rho >= 10 px
+_PHASES = ((0.0, 0.0), (0.25, 0.5), (0.5, 0.25), (0.75, 0.75))
 
 
 def crlb_disc_px(radius_px: float, background: float, contrast: float, blur_sigma_px: float, variance) -> float:
-    """The same bound for signal-dependent noise: sigma^2 >= 1 / (pi rho dI^2 J_eff) with
-    J_eff = ∫ g(s)^2 / Var(b + dI G(s)) ds over the edge profile (g the line-spread function, G its integral).
-    `variance(mu)` gives the pixel variance at mean mu. Equals crlb_closed_form_px for constant variance."""
-    w = math.sqrt(blur_sigma_px**2 + 1.0 / 12.0)
-    s = np.linspace(-8 * w, 8 * w, 4001)
-    g = np.exp(-0.5 * (s / w) ** 2) / (math.sqrt(2 * math.pi) * w)
-    mu = background + contrast * ndtr(-s / w)
-    var = np.asarray(variance(mu), dtype=float)
-    if np.any(var <= 0):
-        return 0.0
-    j_eff = float(np.trapezoid(g * g / var, s))
-    return 1.0 / math.sqrt(math.pi * radius_px * contrast**2 * j_eff)
+    """Per-axis Cramér–Rao bound (px) on the centre of a circular disc of `radius_px`: sqrt of the mean of the
+    two axes' bounds (crlb_disc_cov_px2), averaged over sub-pixel phases."""
+    m = radius_px * np.eye(2)
+    tr = [np.trace(crlb_disc_cov_px2(np.array(p), m, background, contrast, blur_sigma_px, variance))
+          for p in _PHASES]  # fmt: skip
+    return math.sqrt(0.5 * float(np.mean(tr)))
 
 
-def crlb_numeric_px(
-    layout: PlateLayout, radius_px: float, blur_sigma_px: float, variance, step_px: float = 0.01
-) -> float:
-    """Cramér–Rao bound on u from the rendering model itself: a fronto-parallel plate drawn by
-    `synthetic` (pixel-area integral, Gaussian blur) shifted by ±step_px, I = Σ (∂μ/∂u)² / Var(μ) over pixels.
-    Position only (the other parameters are nearly orthogonal to it for a symmetric disc)."""
-    px_per_m = radius_px / layout.disc_radius_m
-    size = int(2 * radius_px + 12 * max(blur_sigma_px, 1.0) + 16)
-    shape = (size, size)
-    c = (size / 2 + 0.123, size / 2 + 0.377)
+def crlb_edge_integral_cov_px2(
+    centre_px: np.ndarray,
+    semi_axes_px: tuple[float, float],
+    angle_rad: float,
+    blur_sigma_px: float,
+    sigma_n: float,
+    samples: int = 20000,
+) -> np.ndarray:
+    """(2, 2) bound on the centre of an ellipse (semi-axes, major axis at angle_rad from +u) of unit contrast
+    under white noise sigma_n, from an independent exact integral: a pixel's mean moves with the centre by
+    -∮ n K(x - p) dl along the rim, K the pixel box ⊗ Gaussian blur (a product of two 1-D kernels). Position
+    only (the other parameters are orthogonal to it for a point-symmetric disc). The check on
+    crlb_disc_cov_px2, which takes the pixel integral from disc_model's straight-edge profile."""
+    a, b = semi_axes_px
+    t = (np.arange(samples) + 0.5) / samples * 2 * np.pi
+    rot = np.array([[math.cos(angle_rad), -math.sin(angle_rad)], [math.sin(angle_rad), math.cos(angle_rad)]])
+    x, y = rot @ np.vstack([a * np.cos(t), b * np.sin(t)]) + np.asarray(centre_px, dtype=float)[:, None]
+    tx, ty = rot @ np.vstack([-a * np.sin(t), b * np.cos(t)])
+    speed = np.hypot(tx, ty)
+    dl = speed * 2 * np.pi / samples
+    nx, ny = ty / speed, -tx / speed
+    reach = int(math.ceil(4 * blur_sigma_px + 2))
 
-    def render(du: float) -> np.ndarray:
-        plate = synthetic.PlateInstance(0, synthetic.fronto_parallel((c[0] + du, c[1]), px_per_m))
-        # only the disc matters: crop the window around it (the marker lies outside)
-        return synthetic.synthetic_image(shape, layout, [plate], blur_sigma_px=blur_sigma_px).astype(np.float64)
+    def kernel(d: np.ndarray) -> np.ndarray:
+        if blur_sigma_px == 0:
+            return ((d > -0.5) & (d <= 0.5)).astype(float)
+        return ndtr((d + 0.5) / blur_sigma_px) - ndtr((d - 0.5) / blur_sigma_px)
 
-    mu = render(0.0)
-    dmu = (render(step_px) - render(-step_px)) / (2 * step_px)
-    var = np.asarray(variance(mu), dtype=float)
-    info = float(np.sum(dmu * dmu / np.maximum(var, 1e-300)))
-    return 1.0 / math.sqrt(info) if info > 0 else float("inf")
+    cols = np.arange(int(math.floor(x.min())) - reach, int(math.ceil(x.max())) + reach + 1)
+    rows = np.arange(int(math.floor(y.min())) - reach, int(math.ceil(y.max())) + reach + 1)
+    ku, kv = kernel(x[None, :] - cols[:, None]), kernel(y[None, :] - rows[:, None])
+    gu, gv = (kv * (nx * dl)) @ ku.T, (kv * (ny * dl)) @ ku.T  # (rows, cols) dmu/du, dmu/dv
+    info = np.array([[np.sum(gu * gu), np.sum(gu * gv)], [np.sum(gu * gv), np.sum(gv * gv)]]) / sigma_n**2
+    return np.linalg.inv(info)
 
 
 def noise_model(config):
@@ -65,12 +122,13 @@ def noise_model(config):
 
 
 def crlb_of(config):
-    """crlb_fn(radius_px) -> per-axis bound for a disc in this config's images (render sensor, scene radiance), or
-    None when the config's sensor has no noise to bound."""
+    """crlb_fn(centre_px (2,), m_px (2, 2)) -> (2, 2) bound on the centre of a disc of that image ellipse in
+    this config's images (render sensor, scene radiance), or None when the config's sensor has no noise to
+    bound."""
     radiance = scene_description().get("radiance", {"white": 1.0, "black": 0.0})
     black = float(radiance["black"])
     contrast = float(radiance["white"]) - black
     blur, variance = noise_model(config)
     if variance is None:
         return None
-    return lambda r: crlb_disc_px(r, black, contrast, blur, variance)
+    return lambda centre, m: crlb_disc_cov_px2(centre, m, black, contrast, blur, variance)

@@ -32,7 +32,7 @@ from .conics import (
     eccentricity_px,
     ellipse_from_conic,
 )
-from .disc_fit import ANISOTROPY_SIGMAS, DiscFit, fit_disc
+from .disc_fit import ANISOTROPY_SIGMAS, DiscFit, fit_disc, refit_weighted
 from .images import tone_map_u8
 from .markers import (
     apply_h,
@@ -42,6 +42,7 @@ from .markers import (
     marker_levels,
     pose_homography,
 )
+from .normals import consensus_choice, oriented
 from .rejection import PREDICTION_TESTS, rejection_reason
 from .settings import DEFAULT_SETTINGS, DetectSettings
 
@@ -50,7 +51,8 @@ from .settings import DEFAULT_SETTINGS, DetectSettings
 class Detection:
     """An accepted target: centre (u, v) in the image's pixels with covariance cov_px2 (2, 2); ideal_px (2,)
     the same centre in ideal (distortion-free, pinhole) pixels of the camera, cov_ideal_px2 (2, 2) its
-    covariance (equal to u, v without a distorted camera); quality figures (DETECTION_COLUMNS)."""
+    covariance (equal to u, v without a distorted camera); m_px the fitted disc's shape in the image's pixels
+    (what its Cramér–Rao bound is taken for); quality figures (DETECTION_COLUMNS)."""
 
     target_id: int
     u_px: float
@@ -59,6 +61,7 @@ class Detection:
     quality: dict[str, float] = field(default_factory=dict)
     ideal_px: np.ndarray | None = None
     cov_ideal_px2: np.ndarray | None = None
+    m_px: np.ndarray | None = None  # (2, 2) the fitted disc ellipse {c + M n : |n| = 1} in the image's pixels
 
 
 @dataclass
@@ -94,9 +97,22 @@ class _Candidate:
     corners: np.ndarray  # (4, 2) the marker's corners, ideal pixels
 
 
-def _corrected_centre(fit: DiscFit, cand: _Candidate, layout: PlateLayout, camera: CameraModel | None,
-                      eccentricity: str, settings: DetectSettings) -> tuple[np.ndarray, float, float]:  # fmt: skip
-    """(centre (2,), anisotropy px, its sigma): the image of the circle's centre from the fitted ellipse.
+def pooled_edge_width_px(fits: list[DiscFit], settings: DetectSettings) -> float | None:
+    """The edge width (px) the image's discs share, to hold in their weighted refits: the median of their
+    first fits' widths when at least five converged and they agree (robust spread 1.4826 MAD at most
+    settings.pooled_edge_spread_px), else None (each disc fits its own). Why: the edge width is the lens's and the
+    pixel's, not the disc's, and a free one per disc costs efficiency. Measured on 300 analytic 22-px discs under
+    the default sensor (no blur): RMS / exact CRLB 1.18 with the width free, 1.06 with it held."""
+    widths = np.array([abs(f.params[7]) for f in fits if f.converged and np.isfinite(f.params[7])])
+    if len(widths) < 5:
+        return None
+    median = float(np.median(widths))
+    spread = 1.4826 * float(np.median(np.abs(widths - median)))
+    return median if spread <= settings.pooled_edge_spread_px else None
+
+
+def _anisotropy(fit: DiscFit, camera: CameraModel | None, settings: DetectSettings) -> tuple[float, float, bool]:
+    """(anisotropy px, its sigma, significant): whether the disc's ellipticity is worth correcting for.
 
     A disc whose ellipticity is within its noise is taken as parallel to the image plane: its tilt would be
     sqrt-noise (ellipticity ~ tilt^2) and correcting with it adds more error than it removes (docs/detect.md).
@@ -110,25 +126,27 @@ def _corrected_centre(fit: DiscFit, cand: _Candidate, layout: PlateLayout, camer
     anisotropy = math.hypot(p[2] - p[4], 2 * p[3])  # eigenvalue difference of M, px
     sigma_aniso = math.sqrt(max(0.5 * (cp[2, 2] + cp[4, 4] - 2 * cp[2, 4] + 4 * cp[3, 3]), 0.0))
     floor_aniso = 0.0 if camera is None else 0.5 * (settings.eccentricity_tolerance_px * camera.c_px / rho**1.5) ** 2
-    significant = anisotropy > max(ANISOTROPY_SIGMAS * sigma_aniso, floor_aniso)
-    if eccentricity == "none" or (eccentricity == "pose" and not significant):
-        return fit.centre_px.copy(), anisotropy, sigma_aniso
-    if eccentricity == "homography":
-        return fit.centre_px - eccentricity_px(cand.h, layout.disc_radius_m), anisotropy, sigma_aniso
-    # the plate normal from the fitted ellipse itself (precise: it is set by the whole edge), of its two
-    # solutions the one nearer the marker pose's normal (noisy but unambiguous)
-    k = camera.k_matrix
+    return anisotropy, sigma_aniso, anisotropy > max(ANISOTROPY_SIGMAS * sigma_aniso, floor_aniso)
+
+
+def _disc_normals(fit: DiscFit, k_matrix: np.ndarray) -> np.ndarray:
+    """(2, 3) the two plate normals the fitted ellipse allows, pointing away from the camera."""
     conic = conic_from_ellipse(fit.centre_px, fit.m_px)
-    k_inv = np.linalg.inv(k)
-    n_marker = np.cross(k_inv @ cand.h[:, 0], k_inv @ cand.h[:, 1])
-    normals = circle_normals(conic, k)
+    ray = np.linalg.solve(k_matrix, np.array([fit.centre_px[0], fit.centre_px[1], 1.0]))
+    return oriented(circle_normals(conic, k_matrix), ray)
+
+
+def _pick_normal(normals: np.ndarray, consensus: int | None, cand: _Candidate, k_matrix: np.ndarray) -> np.ndarray:
+    """The plate normal (3,) among a disc's two: the one its parallel neighbours agree on (normals.py); without a
+    cluster, the one nearer the marker pose's normal when that pose is decisive; else the one nearer the optical
+    axis (a plate set up to face the camera; the other is the mirror about the line of sight)."""
+    if consensus is not None:
+        return normals[consensus]
     if cand.decisive:
-        n = normals[int(np.argmax(np.abs(normals @ n_marker) / np.linalg.norm(n_marker)))]
-    else:
-        # the marker cannot tell the two apart: take the one nearer the optical axis (plates are set up to face
-        # the camera; the other solution is the mirror about the line of sight)
-        n = normals[int(np.argmax(np.abs(normals[:, 2])))]
-    return centre_from_normal(conic, k, n), anisotropy, sigma_aniso
+        k_inv = np.linalg.inv(k_matrix)
+        n_marker = np.cross(k_inv @ cand.h[:, 0], k_inv @ cand.h[:, 1])
+        return normals[int(np.argmax(np.abs(normals @ n_marker)))]
+    return normals[int(np.argmax(np.abs(normals[:, 2])))]
 
 
 def detect_image(
@@ -197,7 +215,7 @@ def detect_image(
         # black surround between the disc edge and the marker's quiet zone, in px along the plate's a axis
         gap_m = layout.quiet_min_m[0] - layout.disc_radius_m
         outer_limit = 0.8 * gap_m / layout.disc_radius_m * rho0
-        fit = fit_disc(image, centre0, m0, settings, outer_limit, black_m, white_m - black_m, distorted)
+        fit = fit_disc(image, centre0, m0, settings, outer_limit, black_m, white_m - black_m, distorted, refit=False)
         if fit is None:
             at = to_image(apply_h(h, np.zeros((1, 2))))[0]
             rejections.append(Rejection(i, *at, "disc window not inside the image (partial)"))
@@ -209,13 +227,38 @@ def detect_image(
                 h_ecc, decisive = pose
         candidates.append(_Candidate(i, h_ecc, fit, centre0, m0, white_m - black_m, decisive, c_ideal))
 
+    if settings.weighted:
+        width = pooled_edge_width_px([c.fit for c in candidates], settings)
+        for cand in candidates:
+            cand.fit = refit_weighted(cand.fit, settings, width)
     fits_ok = [c.fit.residual_rms for c in candidates if c.fit.converged and np.isfinite(c.fit.residual_rms)]
     noise = float(np.median(fits_ok)) if fits_ok else float("nan")
+    # the eccentricity: for a tilted disc, which plate normal (consensus over the image's tilted discs), and the
+    # image of the circle's centre as the pole of that plane's vanishing line
+    tilt: dict[int, tuple[float, float, np.ndarray | None]] = {}
+    for k, cand in enumerate(candidates):
+        try:
+            anisotropy, sigma_aniso, significant = _anisotropy(cand.fit, camera, settings)
+            normals = _disc_normals(cand.fit, camera.k_matrix) if eccentricity == "pose" and significant else None
+        except (np.linalg.LinAlgError, ValueError):
+            continue
+        tilt[k] = (anisotropy, sigma_aniso, normals)
+    tilted_ids = [k for k, t in tilt.items() if t[2] is not None]
+    chosen = dict(zip(tilted_ids, consensus_choice([tilt[k][2] for k in tilted_ids])))
     detections = []
-    for cand in candidates:
+    for k, cand in enumerate(candidates):
         fit, p = cand.fit, cand.fit.params
         try:
-            centre, anisotropy, sigma_aniso = _corrected_centre(fit, cand, layout, camera, eccentricity, settings)
+            if k not in tilt:
+                raise np.linalg.LinAlgError
+            anisotropy, sigma_aniso, normals = tilt[k]
+            if eccentricity == "homography":
+                centre = fit.centre_px - eccentricity_px(cand.h, layout.disc_radius_m)
+            elif normals is None:
+                centre = fit.centre_px.copy()
+            else:
+                n = _pick_normal(normals, chosen.get(k), cand, camera.k_matrix)
+                centre = centre_from_normal(conic_from_ellipse(fit.centre_px, fit.m_px), camera.k_matrix, n)
             eig = np.linalg.eigvalsh(fit.m_px)
         except np.linalg.LinAlgError:
             rejections.append(
@@ -234,10 +277,13 @@ def detect_image(
         if reason is not None:
             rejections.append(Rejection(cand.target_id, float(uv[0]), float(uv[1]), reason.text))
             continue
-        cov_px2 = fit.cov_px2
+        cov_px2, m_px = fit.cov_px2, fit.m_px
         if distorted is not None:  # the covariance in image pixels: through d(image px) / d(ideal px)
             back = np.linalg.inv(distorted.ideal_pixel_jacobian(uv[None])[0])
             cov_px2 = back @ fit.cov_px2 @ back.T
+            # the ellipse {c + back M n} is {c + S n} with S the symmetric square root of (back M)(back M)^T
+            w, vec = np.linalg.eigh(back @ m_px @ m_px.T @ back.T)
+            m_px = vec @ np.diag(np.sqrt(w)) @ vec.T
         quality = {
             "radius_px": math.sqrt(abs(np.linalg.det(fit.m_px))),
             "axis_ratio": float(eig.min() / eig.max()),
@@ -250,11 +296,13 @@ def detect_image(
             "anisotropy_px": anisotropy,
             "anisotropy_snr": anisotropy / max(sigma_aniso, 1e-15),
             "pose_decisive": float(cand.decisive),
+            "normal_by_consensus": float(chosen.get(k) is not None),
             "ecc_u_px": float(fit.centre_px[0] - centre[0]),
             "ecc_v_px": float(fit.centre_px[1] - centre[1]),
             "n_pixels": fit.n_pixels,
         }
         detections.append(Detection(cand.target_id, float(uv[0]), float(uv[1]), cov_px2, quality,
-                                    ideal_px=np.asarray(centre, dtype=float), cov_ideal_px2=fit.cov_px2))  # fmt: skip
+                                    ideal_px=np.asarray(centre, dtype=float), cov_ideal_px2=fit.cov_px2,
+                                    m_px=m_px))  # fmt: skip
     detections.sort(key=lambda d: d.target_id)
     return ImageDetections(detections, rejections, image.shape, noise, len(ids))

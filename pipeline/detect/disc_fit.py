@@ -160,6 +160,18 @@ def disc_model_jacobian(
 
 
 @dataclass(frozen=True)
+class Band:
+    """The pixels a disc is fitted on: (u, v) where they lie in the fit's coordinates (ideal pixels for a
+    distorted camera, else the pixel centres), their values, and jt (2, 2) = J^T of d(fit coords)/d(pixel),
+    None for the identity."""
+
+    u: np.ndarray
+    v: np.ndarray
+    val: np.ndarray
+    jt: np.ndarray | None
+
+
+@dataclass(frozen=True)
 class DiscFit:
     """One fitted disc. centre_px: (2,) fitted ellipse centre; cov_px2: (2, 2) its covariance; m_px: (2, 2)
     shape; residual_rms: RMS of the fit residual (image units); sector_rms: (S,) the same per angular sector."""
@@ -172,23 +184,12 @@ class DiscFit:
     sector_rms: np.ndarray
     n_pixels: int
     converged: bool
+    band: Band | None = None  # the pixels it was fitted on (refit_weighted fits them again)
 
     @property
     def m_px(self) -> np.ndarray:
         p = self.params
         return np.array([[p[2], p[3]], [p[3], p[4]]])
-
-
-@dataclass(frozen=True)
-class Band:
-    """The pixels a disc is fitted on: (u, v) where they lie in the fit's coordinates (ideal pixels for a
-    distorted camera, else the pixel centres), their values, and jt (2, 2) = J^T of d(fit coords)/d(pixel),
-    None for the identity."""
-
-    u: np.ndarray
-    v: np.ndarray
-    val: np.ndarray
-    jt: np.ndarray | None
 
 
 def _annulus(image: np.ndarray, centre: np.ndarray, m: np.ndarray, inner_px: float, outer_px: float,
@@ -227,15 +228,23 @@ class _CachedModel:
     """(Weighted) residual and Jacobian of disc_model for least_squares, computed together: LM asks for the
     Jacobian at the point whose residual it has just accepted, and most trial points are accepted."""
 
-    def __init__(self, band: Band, weight: np.ndarray | None = None):
+    def __init__(self, band: Band, weight: np.ndarray | None = None, edge_width_px: float | None = None):
         self.u, self.v, self.val, self.jt = band.u, band.v, band.val, band.jt
         val = band.val
         self.weight = np.ones_like(val) if weight is None else weight
+        # a known edge width: the parameters are the first seven, the eighth held at it
+        self.edge_width_px = edge_width_px
         self._at: np.ndarray | None = None
         self._jac: np.ndarray | None = None
 
+    def full(self, params: np.ndarray) -> np.ndarray:
+        """(8,) disc_model parameters from the fitted ones."""
+        return params if self.edge_width_px is None else np.append(params, self.edge_width_px)
+
     def residual(self, params: np.ndarray) -> np.ndarray:
-        f, jac = disc_model_jacobian(params, self.u, self.v, self.jt)
+        f, jac = disc_model_jacobian(self.full(params), self.u, self.v, self.jt)
+        if self.edge_width_px is not None:
+            jac = jac[:, :7]
         self._jac = jac * self.weight[:, None]
         self._at = params.copy()
         return (f - self.val) * self.weight
@@ -286,9 +295,12 @@ def fit_disc(
     background0: float,
     contrast0: float,
     camera: CameraModel | None = None,
+    refit: bool = True,
 ) -> DiscFit | None:
     """Least-squares fit of `disc_model` to the linear image around a predicted ellipse (centre0 (2,),
     m0 (2, 2)). outer_limit_px: how far outside the edge pixels may be taken before other plate features start.
+    With settings.weighted and `refit`, refitted with noise weights (refit_weighted, edge width free); detect_image
+    passes refit=False and refits once it knows the image's edge width.
     camera: a distorted camera, whose discs are fitted in ideal pixels (centre0, m0 and the result are ideal
     pixels then); None: in the image's pixels. Returns None when the pixel window leaves the image."""
     params = np.array([centre0[0], centre0[1], m0[0, 0], m0[0, 1], m0[1, 1], background0, contrast0, 0.5])
@@ -327,19 +339,40 @@ def fit_disc(
         # restart the edge width where the first fit started: near zero (unblurred renders) the model's
         # derivative in it vanishes and LM can stall in a shallow minimum (measured: 0.012 vs 0.007 px)
         params[7] = max(params[7], 0.5)
-    weight = np.ones_like(val)
-    if settings.weighted:
-        weight = 1.0 / _noise_sd(params, disc_model(params, u, v, jt), val)
-        refit = _lm(_CachedModel(pix, weight), params)
-        if refit.success:
-            params, res = refit.x, refit
-            params[7] = abs(params[7])
+    fit = _finish(params, pix, np.ones_like(val), bool(res.success), settings)
+    return refit_weighted(fit, settings) if settings.weighted and refit else fit
+
+
+def refit_weighted(fit: DiscFit, settings: DetectSettings, edge_width_px: float | None = None) -> DiscFit:
+    """The fit again on its pixels, each weighted by 1 / its noise variance as estimated from the fit's residuals
+    (`_noise_sd`); with `edge_width_px`, that edge width is held instead of fitted (detect_image pools it over
+    the image's discs: a free edge width cost 11 % in RMS at no blur, docs/detect.md). Unchanged when the refit
+    fails."""
+    band, params = fit.band, fit.params
+    weight = 1.0 / _noise_sd(params, disc_model(params, band.u, band.v, band.jt), band.val)
+    model = _CachedModel(band, weight, edge_width_px)
+    res = _lm(model, params if edge_width_px is None else params[:7])
+    if not res.success:
+        return fit
+    params = model.full(res.x)
+    params[7] = abs(params[7])
+    return _finish(params, band, weight, True, settings, fixed_edge=edge_width_px is not None)
+
+
+def _finish(params: np.ndarray, band: Band, weight: np.ndarray, converged: bool, settings: DetectSettings,
+            fixed_edge: bool = False) -> DiscFit:  # fmt: skip
+    """DiscFit of the parameters fitted on `band` with `weight`: residuals, the sandwich covariance (the edge
+    width's row and column zero when it was held) and the per-sector residuals."""
+    u, v, val, jt = band.u, band.v, band.val, band.jt
     model, jac = disc_model_jacobian(params, u, v, jt)
+    n_free = 7 if fixed_edge else 8
+    jac = jac[:, :n_free]
     resid = model - val
-    dof = max(len(u) - len(params), 1)
+    dof = max(len(u) - n_free, 1)
     sigma2 = float(resid @ resid) / dof
     jac = jac * weight[:, None]
     wresid = resid * weight
+    cov = np.zeros((8, 8))
     try:
         bread = np.linalg.inv(jac.T @ jac)
         # heteroscedasticity-consistent (sandwich, HC0 with the n / (n - p) correction) rather than
@@ -348,7 +381,7 @@ def fit_disc(
         # centre error by 2x on the 4-spp paper renders; for white noise the two agree. Valid whether or not
         # the weights are right: they set the efficiency, the sandwich the honesty of the covariance.
         meat = (jac * (wresid * wresid)[:, None]).T @ jac
-        cov = bread @ meat @ bread * (len(u) / dof)
+        cov[:n_free, :n_free] = bread @ meat @ bread * (len(u) / dof)
     except np.linalg.LinAlgError:
         cov = np.full((8, 8), np.nan)
     _, ang = edge_distance_px(params, u, v, jt)
@@ -364,5 +397,6 @@ def fit_disc(
         residual_rms=math.sqrt(sigma2),
         sector_rms=sector_rms,
         n_pixels=len(u),
-        converged=bool(res.success),
+        converged=converged,
+        band=band,
     )

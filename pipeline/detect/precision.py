@@ -13,15 +13,17 @@ def evaluate(result: ImageDetections, truth: dict[str, np.ndarray], pitch_um: fl
     """Precision of one image's detections against its truth (truth.csv columns as arrays).
 
     A detection is *correct* when it lies within max(3 px, radius / 2) of its id's true centre,
-    *misidentified* when it lies there for another target, *false* otherwise. Errors are statistics over correct
-    detections of visible targets. crlb_fn(radius_px) → per-axis bound for that target (None: not computed).
+    *misidentified* when it lies there for another target, *false* otherwise. Errors are statistics over every
+    correct detection, the "hidden accepted" ones included (truth flags part of the plate as covered, the
+    detector measured it anyway): triangulation uses them, so the precision must cover them. crlb_fn(centre_px
+    (2,), m_px (2, 2)) → (2, 2) Cramér–Rao bound of that detection's disc (None: not computed).
     """
     tid = np.asarray(truth["target_id"], dtype=int)
     tuv = np.column_stack([truth["u_px"], truth["v_px"]]).astype(float)
     visible = np.asarray(truth["visible"]).astype(bool)
     in_image = np.asarray(truth.get("in_image", visible)).astype(bool)
     row_of = {int(t): k for k, t in enumerate(tid)}
-    errors, radii, sig = [], [], []
+    errors, shapes, sig = [], [], []
     found = set()
     n_false = n_misid = n_hidden = 0
     for d in result.detections:
@@ -29,13 +31,14 @@ def evaluate(result: ImageDetections, truth: dict[str, np.ndarray], pitch_um: fl
         k = row_of.get(d.target_id)
         dist_own = np.hypot(*(tuv[k] - (d.u_px, d.v_px))) if k is not None else np.inf
         if dist_own <= tol:
+            errors.append((d.u_px - tuv[k, 0], d.v_px - tuv[k, 1]))
+            m = d.m_px if d.m_px is not None else d.quality.get("radius_px", np.nan) * np.eye(2)
+            shapes.append((np.array([d.u_px, d.v_px]), m))
+            sig.append(np.sqrt(np.diag(d.cov_px2)))
             if visible[k]:
-                errors.append((d.u_px - tuv[k, 0], d.v_px - tuv[k, 1]))
-                radii.append(d.quality.get("radius_px", np.nan))
-                sig.append(np.sqrt(np.diag(d.cov_px2)))
                 found.add(d.target_id)
             else:
-                n_hidden += 1  # right place, but truth says part of it is hidden: counted, not an error
+                n_hidden += 1  # right place, but truth says part of it is hidden: counted apart, measured all the same
             continue
         cand = np.flatnonzero(in_image)
         near = cand[np.argmin(np.hypot(*(tuv[cand] - (d.u_px, d.v_px)).T))] if len(cand) else None
@@ -63,9 +66,13 @@ def evaluate(result: ImageDetections, truth: dict[str, np.ndarray], pitch_um: fl
         out[f"mean_{ax}_px"], out[f"rms_{ax}_px"] = mean, rms
         out[f"mean_{ax}_um"], out[f"rms_{ax}_um"] = mean * pitch_um, rms * pitch_um
         out[f"sigma_{ax}_px"] = float(np.sqrt(np.mean(np.asarray(sig)[:, k] ** 2))) if sig else float("nan")
-    if crlb_fn is not None and radii:
-        bounds = np.array([crlb_fn(r) for r in radii])
-        out["crlb_px"] = float(np.sqrt(np.mean(bounds**2)))
+    if crlb_fn is not None and shapes:
+        bounds = np.array([np.diag(crlb_fn(c, m)) for c, m in shapes])  # (N, 2) per-axis variances
+        for ax, k in (("u", 0), ("v", 1)):
+            out[f"crlb_{ax}_px"] = float(np.sqrt(bounds[:, k].mean()))
+            out[f"rms_over_crlb_{ax}"] = out[f"rms_{ax}_px"] / out[f"crlb_{ax}_px"]
+            out[f"mean_over_crlb_{ax}"] = out[f"mean_{ax}_px"] / out[f"crlb_{ax}_px"]
+        out["crlb_px"] = float(np.sqrt(bounds.mean()))
         rms2 = math.sqrt(0.5 * (out["rms_u_px"] ** 2 + out["rms_v_px"] ** 2))
         out["rms_over_crlb"] = rms2 / out["crlb_px"] if out["crlb_px"] > 0 else float("nan")
     return out
@@ -83,7 +90,8 @@ def report_markdown(config, summary: list[dict[str, object]], blur_sigma_px: flo
         (
             f"Sensor: blur σ {blur_sigma_px} px, {'noise as configured' if noisy else 'no noise configured (CRLB 0)'}. "
             "Errors are detected minus true centre over correctly identified, visible targets; the Cramér–Rao "
-            "bound (CRLB) is the per-axis bound for each target's radius, RMS over the targets."
+            "bound (CRLB) is the exact pixel-area bound of each detected disc's ellipse for this sensor, RMS over the "
+            "targets; hidden accepted detections are in the errors, as triangulation uses them."
         ),
         "",
         (

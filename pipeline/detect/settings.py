@@ -29,6 +29,9 @@ class DetectSettings:
     sectors: int = 16
     eccentricity_tolerance_px: float = 0.001  # a tilt whose correction would be below this is not corrected
     weighted: bool = True  # refit with each pixel weighted by its noise variance, estimated from the residuals
+    # the weighted refit holds the image's median edge width when its discs' widths spread by at most this (px);
+    # a lens whose blur changes across the frame more than this keeps one width per disc
+    pooled_edge_spread_px: float = 0.1
 
     @property
     def edge_margin_px(self) -> float:

@@ -18,7 +18,8 @@ from .images import IMAGE_SUFFIXES
 DETECTION_COLUMNS = (
     "target_id", "u_px", "v_px", "sigma_u_px", "sigma_v_px", "cov_uv_px2", "x_mm", "z_mm",
     "radius_px", "axis_ratio", "edge_width_px", "contrast", "background", "residual_rms", "residual_snr",
-    "max_sector_rms", "anisotropy_px", "anisotropy_snr", "pose_decisive", "ecc_u_px", "ecc_v_px", "n_pixels",
+    "max_sector_rms", "anisotropy_px", "anisotropy_snr", "pose_decisive", "normal_by_consensus", "ecc_u_px",
+    "ecc_v_px", "n_pixels",
     "sigma_x_um", "sigma_z_um", "rho_xz",
 )  # fmt: skip
 REJECTION_COLUMNS = ("target_id", "u_px", "v_px", "reason")

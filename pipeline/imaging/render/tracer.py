@@ -11,8 +11,24 @@ from ...camera.model import CameraModel, undistort_film_mm
 
 # Samples traced per JIT kernel launch: bounds memory (~40 B per sample) and paces the progress bar.
 CHUNK_SAMPLES = 1 << 23
+# Lanes per block the LLVM backend loads at once (AVX-512: 16 x 32 bit), with margin: arrays handed to Dr.Jit
+# are padded to whole blocks (padded_for_jit).
+_LANE_BLOCK = 64
 # Mixed into the seed of the disc-rim pass so that its samples are independent of the first pass's.
 EDGE_SEED_SALT = 0x2545F491
+
+
+def padded_for_jit(values: np.ndarray) -> np.ndarray:
+    """(m,) copy of `values` (n,) padded with zeros to whole blocks of _LANE_BLOCK lanes.
+
+    Why: Dr.Jit reads a NumPy array in place, and a kernel compiled for one size and launched again for a
+    smaller one whose length is not a whole number of blocks loads its last block whole, past the array's end.
+    Where that crosses into an unmapped page the process dies (SIGSEGV, no Python exception): the ROI render of
+    paper case 11 (9,171,960 pixels: a launch of 2^23, then one of 783,352 = 16 k + 8 ending 32 bytes before a
+    page boundary) killed two runs. tests/test_tracer_memory.py reproduces it on a guarded page."""
+    padded = np.zeros(-(-len(values) // _LANE_BLOCK) * _LANE_BLOCK, dtype=values.dtype)
+    padded[: len(values)] = values
+    return padded
 
 
 def _pcg(v):
@@ -76,7 +92,7 @@ def trace_pixels(mi, scene, camera: CameraModel, world_from_cam: np.ndarray, pix
         chunk = np.ascontiguousarray(pixel_index[s0 : s0 + per_launch], dtype=np.uint32)
         lane = dr.arange(u32, len(chunk) * spp)
         j = lane & (spp - 1)
-        p = dr.gather(u32, u32(chunk), lane >> bits)
+        p = dr.gather(u32, u32(padded_for_jit(chunk)), lane >> bits)
         key = _pcg(p ^ _pcg(u32(seed)))
         col = p % camera.width_px
         row = p // camera.width_px
