@@ -41,6 +41,7 @@ from .markers import (
     leave_one_out_discs,
     marker_levels,
     pose_homography,
+    sym_sqrt,
 )
 from .normals import consensus_choice, oriented
 from .rejection import PREDICTION_TESTS, rejection_reason
@@ -129,10 +130,9 @@ def _anisotropy(fit: DiscFit, camera: CameraModel | None, settings: DetectSettin
     return anisotropy, sigma_aniso, anisotropy > max(ANISOTROPY_SIGMAS * sigma_aniso, floor_aniso)
 
 
-def _disc_normals(fit: DiscFit, k_matrix: np.ndarray) -> np.ndarray:
-    """(2, 3) the two plate normals the fitted ellipse allows, pointing away from the camera."""
-    conic = conic_from_ellipse(fit.centre_px, fit.m_px)
-    ray = np.linalg.solve(k_matrix, np.array([fit.centre_px[0], fit.centre_px[1], 1.0]))
+def _disc_normals(conic: np.ndarray, centre_px: np.ndarray, k_matrix: np.ndarray) -> np.ndarray:
+    """(2, 3) the two plate normals the fitted ellipse's conic (3, 3) allows, pointing away from the camera."""
+    ray = np.linalg.solve(k_matrix, np.array([centre_px[0], centre_px[1], 1.0]))
     return oriented(circle_normals(conic, k_matrix), ray)
 
 
@@ -235,14 +235,17 @@ def detect_image(
     noise = float(np.median(fits_ok)) if fits_ok else float("nan")
     # the eccentricity: for a tilted disc, which plate normal (consensus over the image's tilted discs), and the
     # image of the circle's centre as the pole of that plane's vanishing line
-    tilt: dict[int, tuple[float, float, np.ndarray | None]] = {}
+    tilt: dict[int, tuple[float, float, np.ndarray | None, np.ndarray | None]] = {}  # + normals, conic
     for k, cand in enumerate(candidates):
         try:
             anisotropy, sigma_aniso, significant = _anisotropy(cand.fit, camera, settings)
-            normals = _disc_normals(cand.fit, camera.k_matrix) if eccentricity == "pose" and significant else None
+            conic = normals = None
+            if eccentricity == "pose" and significant:
+                conic = conic_from_ellipse(cand.fit.centre_px, cand.fit.m_px)
+                normals = _disc_normals(conic, cand.fit.centre_px, camera.k_matrix)
         except (np.linalg.LinAlgError, ValueError):
             continue
-        tilt[k] = (anisotropy, sigma_aniso, normals)
+        tilt[k] = (anisotropy, sigma_aniso, normals, conic)
     tilted_ids = [k for k, t in tilt.items() if t[2] is not None]
     chosen = dict(zip(tilted_ids, consensus_choice([tilt[k][2] for k in tilted_ids])))
     detections = []
@@ -251,14 +254,14 @@ def detect_image(
         try:
             if k not in tilt:
                 raise np.linalg.LinAlgError
-            anisotropy, sigma_aniso, normals = tilt[k]
+            anisotropy, sigma_aniso, normals, conic = tilt[k]
             if eccentricity == "homography":
                 centre = fit.centre_px - eccentricity_px(cand.h, layout.disc_radius_m)
             elif normals is None:
                 centre = fit.centre_px.copy()
             else:
                 n = _pick_normal(normals, chosen.get(k), cand, camera.k_matrix)
-                centre = centre_from_normal(conic_from_ellipse(fit.centre_px, fit.m_px), camera.k_matrix, n)
+                centre = centre_from_normal(conic, camera.k_matrix, n)
             eig = np.linalg.eigvalsh(fit.m_px)
         except np.linalg.LinAlgError:
             rejections.append(
@@ -282,8 +285,7 @@ def detect_image(
             back = np.linalg.inv(distorted.ideal_pixel_jacobian(uv[None])[0])
             cov_px2 = back @ fit.cov_px2 @ back.T
             # the ellipse {c + back M n} is {c + S n} with S the symmetric square root of (back M)(back M)^T
-            w, vec = np.linalg.eigh(back @ m_px @ m_px.T @ back.T)
-            m_px = vec @ np.diag(np.sqrt(w)) @ vec.T
+            m_px = sym_sqrt(back @ m_px @ m_px.T @ back.T)
         quality = {
             "radius_px": math.sqrt(abs(np.linalg.det(fit.m_px))),
             "axis_ratio": float(eig.min() / eig.max()),

@@ -43,11 +43,11 @@ def leave_one_out_discs(corners_px: np.ndarray, layout: PlateLayout) -> list[tup
         keep = [i for i in range(4) if i != drop]
         src = np.column_stack([plate[keep], np.ones(3)])
         affine = np.linalg.solve(src, np.asarray(corners_px, dtype=float)[keep]).T  # (2, 3): image = A [a, b, 1]
-        out.append((affine[:, 2].copy(), _sym_sqrt(affine[:, :2] @ affine[:, :2].T) * layout.disc_radius_m))
+        out.append((affine[:, 2].copy(), sym_sqrt(affine[:, :2] @ affine[:, :2].T) * layout.disc_radius_m))
     return out
 
 
-def _sym_sqrt(a: np.ndarray) -> np.ndarray:
+def sym_sqrt(a: np.ndarray) -> np.ndarray:
     """The symmetric positive square root of a (2, 2) positive-definite matrix: the ellipse {c + M n : |n| = 1} that
     an affine map L sends the unit circle to has M = sqrt(L L^T)."""
     w, v = np.linalg.eigh(a)

@@ -89,9 +89,9 @@ def report_markdown(config, summary: list[dict[str, object]], blur_sigma_px: flo
         "",
         (
             f"Sensor: blur σ {blur_sigma_px} px, {'noise as configured' if noisy else 'no noise configured (CRLB 0)'}. "
-            "Errors are detected minus true centre over correctly identified, visible targets; the Cramér–Rao "
-            "bound (CRLB) is the exact pixel-area bound of each detected disc's ellipse for this sensor, RMS over the "
-            "targets; hidden accepted detections are in the errors, as triangulation uses them."
+            "Errors are detected minus true centre over correctly identified targets, hidden accepted ones "
+            "included (triangulation uses them); the Cramér–Rao bound (CRLB) is the exact pixel-area bound of each "
+            "detected disc's ellipse for this sensor, RMS over the targets."
         ),
         "",
         (
