@@ -24,7 +24,9 @@ from pipeline.compare.statistics import (
     sum_of_squares_correlation,
 )
 from pipeline.config import load_config
+from pipeline.stages.case import image_repetitions
 from pipeline.testfield.grid import build_test_object
+from pipeline.testfield.visibility import stereo_view
 
 from .conftest import REPO
 
@@ -121,3 +123,32 @@ def test_repetitions_are_sized_for_the_interval_actually_used():
     assert np.all((hi - lo) / 2 <= 0.075 * 1.02)  # the normal approximation of the half-width, within 2 %
     lo, hi = ratio_interval(nu_one * k_chi2, 0.95, nu_sigma_one * k_chi2)
     assert np.any((hi - lo) / 2 > 0.075 * 1.2)  # sized for chi-square, the F interval misses the target
+
+
+def test_auto_image_repetitions_follow_the_interval_of_the_observations_given():
+    """`image_repetitions: auto` on one paper case: detections with their own covariances are judged with
+    chi-square (the prediction is made at them), detections without with F (sigma-hat from the y-parallaxes), which
+    needs more repetitions; each count is the smallest that reaches the target half-width."""
+    cfg = load_config(REPO / "configs" / "paper_table1.yaml")
+    assert cfg.compare.image_repetitions == "auto"
+    obj = build_test_object(cfg.test_object)
+    ci = 15  # case 16: few points, so K is well above 1
+    e1, e2 = case_exposures(cfg, cfg.cases[ci])
+    view = stereo_view(obj, e1, e2)
+    ids = np.flatnonzero(view.visible)
+    film = np.stack([view.film1_mm[ids], view.film2_mm[ids]], axis=1)
+    with_cov = image_repetitions(cfg, ci, (ids, film, np.ones((len(ids), 2, 2, 2))), obj)
+    without = image_repetitions(cfg, ci, (ids, film, np.full((len(ids), 2, 2, 2), np.nan)), obj)
+    assert 1 < with_cov < without <= cfg.compare.max_image_repetitions
+    pts = obj.points_m[ids]
+    cov = intersection_covariance_m2([e1.film_jacobian_mm_per_m(pts), e2.film_jacobian_mm_per_m(pts)], 1.0)
+    nu_one = effective_dof(np.einsum("nii->ni", cov))
+    half = cfg.compare.target_halfwidth
+
+    def half_width(k: int, nu_sigma_one: float | None) -> float:
+        lo, hi = ratio_interval(nu_one * k, 0.95, None if nu_sigma_one is None else nu_sigma_one * k)
+        return float(np.max(hi - lo) / 2)
+
+    # the count comes from the normal approximation of the half-width, exact within 2 %
+    for k, nu_sigma_one in ((with_cov, None), (without, float(len(ids)))):
+        assert half_width(k, nu_sigma_one) <= half * 1.02 and half_width(k - 1, nu_sigma_one) > half * 0.98, k

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from pipeline.accuracy.covariance import intersection_covariance_m2
-from pipeline.adjustment.intersection import intersect_lsq, normal_case
+from pipeline.adjustment.intersection import intersect_lsq, normal_case, sandwich_covariance_m2
 from pipeline.camera.exposure import Exposure, case_exposures
 from pipeline.compare import modes
 from pipeline.compare import statistics as compare
@@ -49,6 +49,33 @@ def test_lsq_covariance_and_residual_sigma_under_noise():
     # 400 residual dof: the estimate's relative standard error is 1/sqrt(800) = 3.5 %; allow 4 of those
     assert compare.sigma_from_residuals_mm(lsq.residuals_mm, lsq.redundancy) == pytest.approx(sigma, rel=0.14)
     assert compare.sigma_from_truth_mm(noisy, f) == pytest.approx(sigma, rel=0.05)
+
+
+def test_sandwich_covariance_is_the_lsq_covariance_for_its_own_weights_and_the_monte_carlo_one_otherwise():
+    """G C Gᵀ equals (Aᵀ W A)⁻¹ when C is the weights' own block diagonal, and the spread of the weighted
+    intersection when the observations correlate between the photos (4000 draws per point: the Monte Carlo
+    variance has a relative standard error of sqrt(2 / 4000) = 2.2 %; 4 of those)."""
+    e1, e2 = _pair(rotated=True)
+    rng = np.random.default_rng(7)
+    pts = rng.uniform([0, 0, 0], [3, 2, 4], (3, 3))
+    weights = np.broadcast_to(np.diag([0.004, 0.006]) ** 2, (3, 2, 2, 2)).copy()
+    f = np.stack([e1.project_film_mm(pts)[0], e2.project_film_mm(pts)[0]], axis=1)
+    block = np.zeros((3, 4, 4))
+    block[:, :2, :2], block[:, 2:, 2:] = weights[:, 0], weights[:, 1]
+    lsq = intersect_lsq([e1, e2], f, cov_mm2=weights)
+    np.testing.assert_allclose(sandwich_covariance_m2([e1, e2], pts, weights, block), lsq.cov_m2, rtol=1e-8)
+    full = block.copy()
+    full[:, 0, 2] = full[:, 2, 0] = -0.6 * 0.004**2  # x shared with the opposite sign
+    full[:, 1, 3] = full[:, 3, 1] = 0.7 * 0.006**2
+    draws = 4000
+    noise = np.einsum("nij,dnj->dni", np.linalg.cholesky(full), rng.standard_normal((draws, 3, 4)))
+    noisy = (f.reshape(3, 4)[None] + noise).reshape(draws * 3, 2, 2)
+    est = intersect_lsq([e1, e2], noisy, cov_mm2=np.tile(weights, (draws, 1, 1, 1))).points_m.reshape(draws, 3, 3)
+    mc_var = np.var(est - pts[None], axis=0)
+    expected = np.einsum("nii->ni", sandwich_covariance_m2([e1, e2], pts, weights, full))
+    np.testing.assert_allclose(mc_var, expected, rtol=4 * np.sqrt(2 / draws))
+    change = expected / np.einsum("nii->ni", lsq.cov_m2)
+    assert np.all(change.max(axis=1) > 1.3), change  # the correlation matters here: at least one axis 30 % more
 
 
 def test_effective_dof_of_equal_variances_is_the_count():

@@ -111,3 +111,21 @@ def normal_case(e1: Exposure, e2: Exposure, film1_mm: np.ndarray, film2_mm: np.n
     rel = normal_case_intersection_m(film1_mm[:, 0], film1_mm[:, 1], film2_mm[:, 0], film2_mm[:, 1], base_m, e1.c_mm)
     s = e1.position_m
     return np.column_stack([s[0] + rel[0], s[1] - rel[1], s[2] + rel[2]])
+
+
+def sandwich_covariance_m2(
+    exposures: list[Exposure], points_m: np.ndarray, weight_cov_mm2: np.ndarray, true_cov_mm2: np.ndarray
+) -> np.ndarray:
+    """(N, 3, 3) covariance of the weighted least-squares intersection at points_m (N, 3) when its weights come
+    from weight_cov_mm2 (N, k, 2, 2) but the observations' real covariance is true_cov_mm2 (N, 2k, 2k), the
+    terms between photos included: G C Gᵀ with G = (Aᵀ W A)⁻¹ Aᵀ W, W the block-diagonal inverse of the weights.
+    Equal to cov_m2 of `intersect_lsq` when true_cov_mm2 is the block diagonal of weight_cov_mm2."""
+    n, k = weight_cov_mm2.shape[:2]
+    jac = np.concatenate([e.film_jacobian_mm_per_m(points_m) for e in exposures], axis=1)  # (N, 2k, 3)
+    w = np.zeros((n, 2 * k, 2 * k))
+    inv = np.linalg.inv(weight_cov_mm2)
+    for j in range(k):
+        w[:, 2 * j : 2 * j + 2, 2 * j : 2 * j + 2] = inv[:, j]
+    atw = np.einsum("nki,nkl->nil", jac, w)  # (N, 3, 2k)
+    gain = np.linalg.solve(np.einsum("nil,nlj->nij", atw, jac), atw)
+    return np.einsum("nik,nkl,njl->nij", gain, true_cov_mm2, gain)

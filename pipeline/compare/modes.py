@@ -12,6 +12,7 @@ from ..accuracy.covariance import rms_sigma_m
 from ..accuracy.prediction import case_seed, predict_case
 from ..adjustment.intersection import intersect_lsq, normal_case
 from ..camera.exposure import case_exposures, is_normal_case
+from .correlation import PhotoCorrelation, photo_correlation
 from .precision import PrecisionCheck, precision_check
 from .statistics import (
     Verdict,
@@ -51,6 +52,7 @@ class ModeResult:
     repetition_correlation: float = 0.0  # image mode: share of the error variance common to the repetitions
     precision: PrecisionCheck | None = None  # image mode: σ̂ against the detector's own σ and truth
     weighted: bool = False  # intersection weighted by the detector's covariances, prediction at them
+    correlation: PhotoCorrelation | None = None  # image mode with covariances: the photos' shared error
 
 
 # ids (N,), film (N, 2, 2): (x, z) in mm on photo 1 and photo 2, and optionally the detector's sigma of each (N, 2, 2)
@@ -79,11 +81,11 @@ def evaluate(
 
     sigma_predict_mm a number: the image sigma is known (comparator mode): unweighted intersection, predictions
     at it, chi-square intervals. None (image mode): nothing is known but the photographs. When the detections
-    carry their own 2 x 2 covariances, they weight the intersection and the rigorous prediction is made at them,
-    scaled by the variance factor sigma0^2 estimated from the weighted residuals (the adjustment's a-posteriori
-    factor: 1 when the detector is right); the scalar models get the equivalent sigma0 x RMS(detector sigma).
-    Without covariances sigma is estimated from the unweighted residuals. Either way the interval is F with the
-    residuals' degrees of freedom.
+    carry their own 2 x 2 covariances, they weight the intersection and every prediction is made at them (the
+    scalar models at their RMS), with a chi-square interval: the residuals' sigma0 is set beside them as a check
+    (compare/precision.py), not used, because a y-parallax is blind to the part of the error the photos share
+    (compare/correlation.py measures it against truth). Without covariances sigma is estimated from the
+    unweighted residuals and the interval is F with the residuals' degrees of freedom.
     """
     case = config.cases[case_index]
     e1, e2 = case_exposures(config, case)
@@ -91,7 +93,6 @@ def evaluate(
     covs = _covariances(observations) if sigma_predict_mm is None else None
     err, err456, film_err, residuals, raw_residuals, per_rep_var, per_rep_cov = [], [], [], [], [], [], []
     weighted_sq, redundancy = 0.0, 0
-    first: np.ndarray | None = None
     for r, (ids, film, *_) in enumerate(observations):
         truth = obj.points_m[ids]
         lsq = intersect_lsq([e1, e2], film, cov_mm2=None if covs is None else covs[r])
@@ -106,32 +107,34 @@ def evaluate(
         film_err.append((film - true_film).ravel())
         per_rep_var.append(np.einsum("nii->ni", lsq.cov_m2))  # relative weights: the dof do not depend on scale
         per_rep_cov.append(lsq.cov_m2)
-        first = lsq.cov_m2 if first is None else first
     nu_sigma = None
     k = len(observations)
     k_eff = float(k)
     rho = 0.0
     precision = None
-    variance_factor = 1.0
+    correlation = None
     if sigma_predict_mm is None:
-        if covs is None:
-            sigma_predict_mm = sigma_from_residuals_mm(np.concatenate(residuals), redundancy=1)
-        else:
-            variance_factor = weighted_sq / redundancy
-            sigma_predict_mm = math.sqrt(variance_factor) * float(np.sqrt(np.mean(np.concatenate(
-                [np.diagonal(c, axis1=-2, axis2=-1).ravel() for c in covs]))))  # fmt: skip
-        nu_sigma = float(redundancy)
         # shared noise makes the repetitions worth fewer: scale every degree of freedom by K_eff / K, the
         # effective number for sums of squares (both the measured RMS and sigma-hat are)
         rho = repetition_correlation(residuals, [o[0] for o in observations])
         k_eff = effective_repetitions(k, rho)
-        nu_sigma = nu_sigma * k_eff / k
         claimed = None
-        if covs is not None:
+        if covs is None:
+            sigma_predict_mm = sigma_from_residuals_mm(np.concatenate(residuals), redundancy=1)
+            sigma_hat_mm = sigma_predict_mm
+            nu_sigma = float(redundancy) * k_eff / k
+        else:
+            # the prediction's sigma comes from the fits, not from the residuals: a y-parallax cannot see an error
+            # that both photos share, and the detector's errors do share part of theirs (docs/compare.md)
             claimed = np.concatenate([np.sqrt(np.diagonal(c, axis1=-2, axis2=-1)).ravel() for c in covs])
+            sigma_predict_mm = float(np.sqrt(np.mean(claimed**2)))
+            sigma_hat_mm = math.sqrt(weighted_sq / redundancy) * sigma_predict_mm
         film_err_all = np.concatenate(film_err)
-        precision = precision_check(raw_residuals, sigma_predict_mm, nu_sigma, claimed, film_err_all,
+        precision = precision_check(raw_residuals, sigma_hat_mm, float(redundancy) * k_eff / k, claimed, film_err_all,
                                     len(film_err_all) * k_eff / k, k_eff, k)  # fmt: skip
+        if covs is not None:
+            correlation = photo_correlation([f.reshape(-1, 2, 2) for f in film_err], [e1, e2],
+                                            [obj.points_m[o[0]] for o in observations], covs, k_eff / k)  # fmt: skip
     all_err = np.concatenate(err)
     measured = np.sqrt(np.mean(all_err**2, axis=0)) * 1e3
     measured456 = np.sqrt(np.mean(np.concatenate(err456) ** 2, axis=0)) * 1e3 if normal else np.full(3, np.nan)
@@ -141,8 +144,8 @@ def evaluate(
     pred = predict_case(config, case, obj, case_seed(config, case_index), workers, sigma_mm=sigma_predict_mm,
                         measured=mask)  # fmt: skip
     predicted = dict(pred.sigma_mm)
-    if covs is not None:  # the rigorous prediction at the detector's own covariances, times the variance factor
-        predicted["covariance"] = rms_sigma_m(variance_factor * first) * 1e3
+    if covs is not None:  # the rigorous prediction at the detector's own covariances, over every repetition
+        predicted["covariance"] = rms_sigma_m(np.concatenate(per_rep_cov)) * 1e3
     nu = np.sum([effective_dof(v) for v in per_rep_var], axis=0) * k_eff / k
     corr_ss = sum_of_squares_correlation(np.concatenate(per_rep_cov))
     verdict = judge(measured, predicted["covariance"], nu, nu_sigma=nu_sigma, corr_ss=corr_ss)
@@ -162,6 +165,7 @@ def evaluate(
         repetition_correlation=rho,
         precision=precision,
         weighted=covs is not None,
+        correlation=correlation,
     )
 
 

@@ -1,9 +1,8 @@
 """The image precision three ways, and what their differences say: σ̂ from the intersection residuals (no truth),
 the detector's own estimate (the fits' covariances), and the error against truth where it exists. Each ratio comes
 with its 95 % interval, so "the detector is noisier than it says" and "a photo carries a systematic error" are
-reported as what they are instead of hiding in a σ̂ that follows them (image mode judges every prediction at σ̂:
-a detector 10 x noisier than it claims, or a 0.1 px shift on one photo, would otherwise read "consistent" or
-"better than predicted"). Pure numpy / scipy."""
+reported as what they are (a prediction at σ̂ would hide both: σ̂ follows the noise, and a 0.1 px shift on one
+photo inflates it). Pure numpy / scipy."""
 
 from __future__ import annotations
 

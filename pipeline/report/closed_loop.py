@@ -47,15 +47,27 @@ def mode_columns(prefix: str, m) -> dict[str, object]:
             row[f"{prefix}sigma_{name}_over_claimed_lo"], row[f"{prefix}sigma_{name}_over_claimed_hi"] = lo, hi
         row[f"{prefix}mean_residual_um"] = pc.mean_residual_um
         row[f"{prefix}mean_residual_p"] = pc.mean_residual_p
-        row[f"{prefix}precision_flags"] = "; ".join(pc.flags)
+        row[f"{prefix}precision_flags"] = "; ".join(pc.flags + _correlation_flags(m))
+    c = m.correlation
+    if c is not None:
+        for k, a in enumerate(("x", "z")):
+            row[f"{prefix}photo_correlation_{a}"] = float(c.r[k])
+            row[f"{prefix}photo_correlation_{a}_lo"], row[f"{prefix}photo_correlation_{a}_hi"] = c.lo[k], c.hi[k]
+        for k, a in enumerate(AXES):
+            row[f"{prefix}ratio_correlated_{a}"] = float(m.measured_mm[k] / c.predicted_mm[k])
     return row
 
 
+def _correlation_flags(m) -> tuple[str, ...]:
+    return () if m.correlation is None else m.correlation.flags
+
+
 MODE_TEXT = {
-    "image": "image mode: the detections as they are; predictions at the image σ estimated without truth from the "
-    "intersection residuals (y-parallaxes); interval from F(ν, ν_σ), its degrees of freedom scaled by the "
-    "repetitions' effective number K / (1 + (K − 1) ρ²) (sums of squares), ρ their shared share of the residual "
-    "variance; verdict: one joint 95 % test over the three axes, their correlation included (docs/compare.md)",
+    "image": "image mode: the detections as they are, weighted by the detector's own covariances; predictions at "
+    "those covariances (without them: at the σ from the intersection residuals, interval from F); interval from "
+    "χ²_ν, its degrees of freedom scaled by the repetitions' effective number K / (1 + (K − 1) ρ²) (sums of "
+    "squares), ρ their shared share of the residual variance; verdict: one joint 95 % test over the three axes, "
+    "their correlation included (docs/compare.md)",
     "comparator": "comparator mode: N(0, σ) added to the detected film coordinates (the paper's simulation through "
     "real images); predictions at √(σ² + σ̂²), σ̂ the detector's own error; interval from χ²_ν; verdict: one joint "
     "95 % test over the three axes",
@@ -219,18 +231,26 @@ def _precision_table(rows, mode: str) -> list[str]:
     out = [
         "Image precision three ways: σ̂ from the residuals, the detector's own σ (its fits' covariances), the error "
         "against truth; ratios to the detector's σ with the 95 % interval if it were right; the residuals' mean "
-        f"along their main direction with its p-value. Flags at p < {FLAG_P:g}.",
+        "along their main direction with its p-value; the correlation r of the two photos' errors against truth "
+        "(x / z, with its 95 % interval), which the residuals cannot see, and measured / the covariance prediction "
+        f"that includes it. Flags at p < {FLAG_P:g}.",
         "",
         "| case | σ̂ (µm) | detector σ (µm) | vs truth (µm) | σ̂ / detector | truth / detector "
-        "| mean residual (µm), p | flags |",
-        "|---|---|---|---|---|---|---|---|",
+        "| mean residual (µm), p | photo r x / z | measured / covariance with r | flags |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]  # fmt: skip
     for o in rows:
-        pc = o.modes[mode].precision
+        m = o.modes[mode]
+        pc, c = m.precision, m.correlation
+        if c is None:
+            r_text = with_r = "–"
+        else:
+            r_text = " / ".join(f"{c.r[k]:+.3f} ({c.lo[k]:+.2f}–{c.hi[k]:+.2f})" for k in range(2))
+            with_r = " / ".join(f"{x:.3f}" for x in m.measured_mm / c.predicted_mm)
         out.append(
             f"| {o.name} | {pc.sigma_hat_um:.4f} | {_f(pc.sigma_claimed_um, 4)} | {_f(pc.sigma_truth_um, 4)} | "
             f"{ratio(pc.hat_over_claimed)} | {ratio(pc.truth_over_claimed)} | {pc.mean_residual_um:.5f}, "
-            f"{pc.mean_residual_p:.2g} | {'; '.join(pc.flags) or '–'} |"
+            f"{pc.mean_residual_p:.2g} | {r_text} | {with_r} | {'; '.join(pc.flags + _correlation_flags(m)) or '–'} |"
         )
     out.append("")
     return out

@@ -146,20 +146,22 @@ class _Detector:
         return result, detection_rows(result, camera), time.perf_counter() - t0
 
 
-def _image_repetitions(config: Config, ci: int, obs0, obj) -> int:
+def image_repetitions(config: Config, ci: int, obs0, obj) -> int:
     """Image-mode repetitions for this case (config value, or enough for the target interval half-width)."""
     cc = config.compare
     if cc.image_repetitions != "auto":
         return int(cc.image_repetitions)
-    ids, _ = obs0
+    ids, _, cov_film = obs0
     if len(ids) == 0:
         return 1
     e1, e2 = case_exposures(config, config.cases[ci])
     pts = obj.points_m[ids]
     cov = intersection_covariance_m2([e1.film_jacobian_mm_per_m(pts), e2.film_jacobian_mm_per_m(pts)], 1.0)
-    # image mode judges with F(nu, nu_sigma): sigma-hat has one y-parallax residual per point and repetition
+    # with the detector's covariances image mode predicts at them (chi-square); without, at sigma-hat from one
+    # y-parallax residual per point and repetition (F(nu, nu_sigma))
+    nu_sigma_one = None if np.all(np.isfinite(cov_film)) else float(len(ids))
     return repetitions_for(effective_dof(np.einsum("nii->ni", cov)), cc.target_halfwidth, cc.max_image_repetitions,
-                           nu_sigma_one=float(len(ids)))  # fmt: skip
+                           nu_sigma_one=nu_sigma_one)  # fmt: skip
 
 
 @functools.lru_cache(maxsize=1)
@@ -213,7 +215,7 @@ def _stage_detect(config: Config, ci: int, folder: Path, get_renderer) -> tuple[
         return _table(rows)
 
     obs = [observations([table(n, 0) for n in names])]
-    reps = 1 if config.render.sensor.is_identity else _image_repetitions(config, ci, obs[0], obj)
+    reps = 1 if config.render.sensor.is_identity else image_repetitions(config, ci, obs[0], obj)
     obs.extend(observations([table(n, k) for n in names]) for k in range(1, reps))
     return obs, tracing_s
 
