@@ -19,3 +19,7 @@ class RenderError(PipelineError):
 
 class DetectError(PipelineError):
     """An image or run folder the detect stage cannot work on."""
+
+
+class AdjustmentError(PipelineError):
+    """An adjustment (orientation, similarity, accuracy model) given too few, degenerate or non-finite data."""
