@@ -1,5 +1,6 @@
-"""Hallert (1949), weight distribution in stereoscopic models after the absolute orientation, separately in plan
-and in height, with his closed forms as the paper writes them, and their rigorous least-squares counterparts.
+"""Hallert, "Weight distribution in stereoscopic models after adjustment of coordinates in plan and height"
+(Photogrammetric Engineering; seeds/001): the separate plan and height adjustments with his closed forms as the
+paper writes them, and their rigorous least-squares counterparts.
 
 Frames. Hallert's model is aerial: "plan" is the ground (X, Y), "height" the elevation h along the viewing
 direction. In this project's close-range object frame (camera/frames.py) the viewing direction is the depth Y, so
@@ -22,6 +23,9 @@ Height (3 parameters): v_v = dh0 + X_v d_eta - Z_v d_xi + h_v, h = h_observed - 
 points' centre of gravity; Delta = [XX][ZZ] - [XZ]^2; weight coefficients 1/n, [ZZ]/Delta, [XX]/Delta,
 [XZ]/Delta; mu = sqrt([vv] / (n - 3)); Q_v = 1/n + (X_v^2 [ZZ] + Z_v^2 [XX] - 2 X_v Z_v [XZ]) / Delta and
 m = mu sqrt(Q_v + k).
+
+The scanned text drops the minus before the last fraction of both [vv] expressions and prints [Y - Y] for
+[Y' - Y]; the normal equations leave no doubt (tests/test_hallert.py checks both against them).
 
 The fits take leading batch dimensions on the measured side, so a Monte Carlo runs as one array operation.
 """
@@ -86,7 +90,10 @@ def _height_sums(control_xz_m: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.n
 
 
 def plan_mean_error_m(given_xz_m, points_xz_m, mu_m: float, pointing_error_m: float = 0.0) -> np.ndarray:
-    """Hallert's m = mu sqrt(1/n + S^2/[ss] + k) at (M, 2) points (object X, Z) for control at (n, 2): (M,) m."""
+    """Hallert's m = mu sqrt(1/n + S^2/[ss] + k) at (M, 2) points for control at (n, 2): (M,) m.
+
+    Plan = object (X, Z), across the viewing direction (Hallert's ground X, Y); m is each coordinate's standard
+    error, S the distance from the control's centre of gravity."""
     g = _control(given_xz_m, 3, "plan_mean_error_m")
     centroid, _, ss = _plan_sums(g)
     s2 = np.sum((np.asarray(points_xz_m, dtype=float) - centroid) ** 2, axis=-1)
@@ -94,7 +101,10 @@ def plan_mean_error_m(given_xz_m, points_xz_m, mu_m: float, pointing_error_m: fl
 
 
 def height_weight_coefficient(control_xz_m, points_xz_m) -> np.ndarray:
-    """Hallert's Q_v = 1/n + (X_v^2 [ZZ] + Z_v^2 [XX] - 2 X_v Z_v [XZ]) / Delta at (M, 2) points (object X, Z)."""
+    """Hallert's Q_v = 1/n + (X_v^2 [ZZ] + Z_v^2 [XX] - 2 X_v Z_v [XZ]) / Delta at (M, 2) points: (M,).
+
+    The weight coefficient of the height (object depth Y, Hallert's h) at plan positions in object (X, Z)
+    (Hallert's X, Y), for control at (n, 2) plan positions."""
     g = _control(control_xz_m, 4, "height_weight_coefficient")
     centroid, _, (xx, zz, xz, delta) = _height_sums(g)
     p = np.asarray(points_xz_m, dtype=float) - centroid
@@ -103,7 +113,8 @@ def height_weight_coefficient(control_xz_m, points_xz_m) -> np.ndarray:
 
 
 def height_mean_error_m(control_xz_m, points_xz_m, mu_m: float, pointing_error_m: float = 0.0) -> np.ndarray:
-    """Hallert's m = mu sqrt(Q_v + k) of the height (object depth Y) at (M, 2) points (object X, Z): (M,) m."""
+    """Hallert's m = mu sqrt(Q_v + k) of the height at (M, 2) points: (M,) m. Height = object depth Y (Hallert's
+    h), plan positions in object (X, Z) (Hallert's X, Y)."""
     q = height_weight_coefficient(control_xz_m, points_xz_m)
     return mu_m * np.sqrt(q + hallert_k(pointing_error_m, mu_m))
 
@@ -111,6 +122,7 @@ def height_mean_error_m(control_xz_m, points_xz_m, mu_m: float, pointing_error_m
 @dataclass(frozen=True)
 class PlanAdjustment:
     """Hallert's plan adjustment: model (x, z) -> object (X, Z) by a 4-parameter similarity. Batch shape (...).
+    Plan = the two coordinates across the viewing direction, Hallert's ground (X, Y) read as object (X, Z).
 
     given_xz_m: (n, 2) the control points' object X, Z; given_centroid_xz_m: (2,) their centre of gravity
     (X_s, Z_s before correction); model_centroid_xz_m: (..., 2) the model points' centre of gravity; scale0,
@@ -160,7 +172,8 @@ class PlanAdjustment:
 
 
 def fit_plan(given_xz_m, model_xz_m, preliminary: tuple[float, float] | None = None) -> PlanAdjustment:
-    """Hallert's plan adjustment of (..., n, 2) model (x, z) to (n, 2) given object (X, Z), n >= 3.
+    """Hallert's plan adjustment of (..., n, 2) model (x, z) to (n, 2) given object (X, Z), n >= 3. Plan is
+    Hallert's ground (X, Y) read as object (X, Z); use points_m[:, PLAN_AXES].
 
     preliminary: (V, alpha_rad) to linearise about; default Hallert's own preliminary, the means of the per-point
     scale and rotation weighted by the squared distances from the centre of gravity -- for the linear form
@@ -212,8 +225,8 @@ def fit_plan(given_xz_m, model_xz_m, preliminary: tuple[float, float] | None = N
 
 @dataclass(frozen=True)
 class HeightAdjustment:
-    """Hallert's height adjustment: the model as a solid, shifted in height (object depth Y) and tilted about
-    two axes. Batch shape (...).
+    """Hallert's height adjustment: the model as a solid, shifted in height and tilted about two axes. Height is
+    Hallert's elevation h read as object depth Y, his plan (X, Y) as object (X, Z). Batch shape (...).
 
     control_xz_m: (n, 2) object X, Z of the control points; centroid_xz_m: (2,) their centre of gravity;
     dh0_m, d_eta, d_xi: (...) the corrections (d_eta, d_xi dimensionless, rad); sums_m2: ([XX], [ZZ], [XZ]) and
@@ -260,8 +273,9 @@ class HeightAdjustment:
 
 
 def fit_height(control_xz_m, observed_y_m, given_y_m) -> HeightAdjustment:
-    """Hallert's height adjustment from (n, 2) control plan positions (object X, Z), their observed heights
-    (..., n) and given heights (n,) (object depth Y), n >= 4."""
+    """Hallert's height adjustment from (n, 2) control plan positions (object X, Z: Hallert's X, Y), their
+    observed heights (..., n) and given heights (n,) (object depth Y: Hallert's h), n >= 4; use
+    points_m[:, PLAN_AXES] and points_m[:, HEIGHT_AXIS]."""
     g = _control(control_xz_m, 4, "fit_height")
     n = len(g)
     obs = np.asarray(observed_y_m, dtype=float)
@@ -316,7 +330,7 @@ def plan_covariance_m2(
 ) -> np.ndarray:
     """(M, 2, 2) covariance of object (X, Z) at (M, 2) new points after the least-squares 4-parameter plan
     similarity fitted on (n, 2) control points weighted by cov_m2 (n, 2, 2), else sigma_m (scalar or (n,)),
-    plus pointing_error_m^2 I. With equal sigma it is Hallert's m^2 I."""
+    plus pointing_error_m^2 I. Plan = object (X, Z), Hallert's (X, Y). With equal sigma it is Hallert's m^2 I."""
     g = _control(given_xz_m, 3, "plan_covariance_m2")
     centroid, dev, _ = _plan_sums(g)
     if cov_m2 is None:
@@ -329,7 +343,8 @@ def plan_covariance_m2(
 def height_variance_m2(control_xz_m, points_xz_m, sigma_m=1.0, pointing_error_m: float = 0.0) -> np.ndarray:
     """(M,) variance of the corrected height (object depth Y) at (M, 2) object (X, Z) points after the
     least-squares 3-parameter height adjustment with control heights of standard deviation sigma_m (scalar or
-    (n,)), plus pointing_error_m^2. With equal sigma it is Hallert's sigma^2 Q_v + i^2."""
+    (n,)), plus pointing_error_m^2. Height = object depth Y (Hallert's h), plan = object (X, Z) (Hallert's X, Y).
+    With equal sigma it is Hallert's sigma^2 Q_v + i^2."""
     g = _control(control_xz_m, 4, "height_variance_m2")
     centroid, dev, _ = _height_sums(g)
     sig = np.broadcast_to(np.asarray(sigma_m, dtype=float), (len(g),))

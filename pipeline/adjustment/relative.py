@@ -287,8 +287,9 @@ def relative_orientation(
     camera1, camera2: the photos' interior orientations (camera2 defaults to camera1); only the principal
     distances enter, since ideal film coordinates are already reduced to the principal point.
     Weights: cov_mm2 (N, 2, 2, 2) per point, photo, 2 x 2 film covariance (the detector's), else sigma_mm a scalar
-    or (N, 2, 2) standard deviations; the default 1 mm is unit weight, for which cov_prior is in units of
-    sigma^2 / mm^2 and only the a-posteriori covariances mean something. base_length_m: the model scale.
+    or (N, 2, 2) standard deviations. With the default 1 mm (unit weight) the a-priori covariances assume 1 mm
+    film errors and only the a-posteriori ones (cov_rad2, model_cov_m2) are meaningful; those do not depend on
+    the weights' overall scale. base_length_m: the model scale.
     ransac_threshold_mm: epipolar distance on the film beyond which the start's RANSAC calls a point an outlier
     (default 1e-3 of the principal distance); only the start uses it.
     """
