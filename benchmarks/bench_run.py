@@ -23,7 +23,7 @@ from pathlib import Path
 import yaml
 
 REPO = Path(__file__).resolve().parent.parent
-STAGES = ("predict", "render", "detect", "compare")
+STAGES = ("predict", "render", "detect", "orient", "compare")  # orient: cases with `orientation: photos` only
 
 
 def summarise(run_dir: Path) -> tuple[dict[str, float], float]:
@@ -73,8 +73,10 @@ def main() -> None:
     if wall is not None:
         target = "" if args.paper else " (target <= 60 s)"
         print(f"  whole command {wall:.1f} s{target}")
+    oriented = any(run_dir.glob("cases/*/stages/orient.json"))
     for stage in STAGES:
-        print(f"  {stage:8s} {totals[stage]:8.1f} s summed over cases")
+        if stage != "orient" or oriented:
+            print(f"  {stage:8s} {totals[stage]:8.1f} s summed over cases")
     print(f"  (of detect: {tracing:.1f} s tracing the rim pixels of the image-mode realisations)")
 
 

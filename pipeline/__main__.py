@@ -34,6 +34,12 @@ def _parser() -> argparse.ArgumentParser:
     d.add_argument("--out", required=True, help="run folder holding the renders (cases/<case>/<exposure>/image.exr)")
     d.add_argument("--case", action="append", default=None, help="only this case (repeatable)")
     d.add_argument("--quiet", action="store_true", help="no progress bar")
+    o = sub.add_parser("orient", help="orient the cases with `orientation: photos` from a run folder's detections")
+    o.add_argument("config", help="YAML config the run folder was made from, e.g. configs/hallert.yaml")
+    o.add_argument("--out", required=True, help="run folder holding the detections (after `run` or `detect`)")
+    o.add_argument("--case", action="append", default=None, help="only this case (repeatable)")
+    o.add_argument("--overwrite", action="store_true", help="orient again even when the files are current")
+    o.add_argument("--quiet", action="store_true", help="no progress lines")
 
     rn = sub.add_parser("run", help="predict, render, detect, triangulate, compare and report every case")
     rn.add_argument("config", help="YAML config, e.g. configs/quick.yaml")
@@ -75,6 +81,11 @@ def main(argv: list[str] | None = None) -> int:
 
             run_dir = detect.main(config, Path(args.out), cases=args.case, **quiet)
             print(f"wrote detections.csv per exposure, {run_dir}/detect_summary.csv and {run_dir}/detect_report.md")
+        elif args.stage == "orient":
+            from .stages import orient
+
+            run_dir = orient.main(config, Path(args.out), args.overwrite, cases=args.case, **quiet)
+            print(f"wrote {run_dir}/cases/<case>/check_points.csv and orientation.json")
         elif args.stage == "run":
             from .stages import run
 

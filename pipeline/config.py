@@ -19,6 +19,7 @@ import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from .camera.frames import cam_from_object
+from .config_orientation import OrientationConfig, check_control
 from .errors import ConfigError
 
 AXES = ("X", "Y", "Z")
@@ -106,6 +107,14 @@ class TestObjectConfig(_Model):
         if len(set(v)) != len(v):
             raise ValueError(f"expected distinct plane positions, found duplicates in {list(v)}")
         return v
+
+    def target_points_m(self) -> np.ndarray:
+        """(N, 3) object coordinates of the targets by id: plane by plane, then by Z row (bottom first), then by X
+        column (left first). testfield/grid.py numbers them so (tests/test_orientation_config.py pins the two
+        equal); here so that control ids are checked at the boundary."""
+        xs, zs = self.x_m.values(), self.z_m.values()
+        zz, xx = np.meshgrid(zs, xs, indexing="ij")
+        return np.concatenate([np.column_stack([xx.ravel(), np.full(xx.size, y), zz.ravel()]) for y in self.planes_y_m])
 
 
 class SensorConfig(_Model):
@@ -240,6 +249,9 @@ class CaseConfig(_Model):
         default=None, description="film area counted as covered, centred on the principal point; default: the format"
     )
     published: PublishedCase | None = None
+    orientation: OrientationConfig = Field(
+        default=OrientationConfig(), description="known (the stations) or from the photos with control points"
+    )
 
     @field_validator("name", mode="before")
     @classmethod
@@ -323,12 +335,15 @@ class Config(_Model):
         if not self.cases:
             raise ValueError("expected at least one case under `cases:`")
         known = set(CAMERA_PRESETS) | set(self.cameras)
+        targets_m = self.test_object.target_points_m() if any(c.orientation.from_photos for c in self.cases) else None
         for i, case in enumerate(self.cases):
             if case.camera not in known:
                 raise ValueError(
                     f"cases[{i}].camera: expected one of {sorted(known)} (a preset or a camera defined under "
                     f"`cameras:`), found {case.camera!r}; fix: correct the name or define the camera"
                 )
+            if case.orientation.from_photos:
+                check_control(case.orientation.control, targets_m, f"cases[{i}].orientation.control")
             n_planes = len(self.test_object.planes_y_m)
             pub = case.published
             if pub is not None and pub.n_points is not None and len(pub.n_points) != n_planes:
@@ -351,6 +366,9 @@ class Config(_Model):
     def resolved(self) -> dict[str, Any]:
         """The config after defaults, with every camera the cases use spelled out (for config.resolved.yaml)."""
         data = self.model_dump(mode="json")
+        for case in data["cases"]:
+            if case["orientation"]["method"] == "known":  # the default stays implicit: resolved files as before
+                del case["orientation"]
         used = {c.camera for c in self.cases}
         data["cameras"] = {n: self.camera(n).model_dump(mode="json") for n in sorted(used | set(self.cameras))}
         return data
@@ -378,6 +396,8 @@ def _describe(err: dict[str, Any]) -> str:
     if kind == "missing":
         return f"{loc}: required key is missing; fix: add it (see configs/paper_table1.yaml)"
     msg = err["msg"].removeprefix("Value error, ")
+    if loc == "<top level>" and kind == "value_error":
+        return msg  # a whole-config check: its message names the key path and what it found
     shown = repr(found)
     if len(shown) > 80:
         shown = shown[:77] + "..."

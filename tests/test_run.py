@@ -296,3 +296,55 @@ def test_a_run_folder_of_another_config_is_refused(tiny_config, tmp_path):
     (out / "config.resolved.yaml").write_text(json.dumps({"name": "other"}))
     with pytest.raises(RunFolderError, match="holds a run of another config.*--overwrite"):
         run.main(load_config(tiny_config), out, show_progress=False)
+
+
+# comparison.csv's header for a config whose cases all have known orientation, as written before orientation from
+# the photos existed (tests/test_orientation_run.py covers the other kind): no column added, none moved
+KNOWN_ORIENTATION_HEADER = (
+    "case", "status", "camera", "n_plane1", "n_plane2", "n_plane3", "present_X_mm", "present_Y_mm", "present_Z_mm",
+    "proposed_X_mm", "proposed_Y_mm", "proposed_Z_mm", "integration_X_mm", "integration_Y_mm", "integration_Z_mm",
+    "simulation_X_mm", "simulation_Y_mm", "simulation_Z_mm", "covariance_X_mm", "covariance_Y_mm", "covariance_Z_mm",
+    "simulation_se_X_mm", "simulation_se_Y_mm", "simulation_se_Z_mm", "centre_distance_m", "n_measured",
+    "repetitions", "sigma_image_um", "sigma_image_truth_um", "repetition_correlation", "measured_X_mm",
+    "measured_Y_mm", "measured_Z_mm", "measured_eq456_X_mm", "measured_eq456_Y_mm", "measured_eq456_Z_mm",
+    "predicted_covariance_X_mm", "predicted_covariance_Y_mm", "predicted_covariance_Z_mm", "ratio_present_X",
+    "ratio_present_Y", "ratio_present_Z", "ratio_proposed_X", "ratio_proposed_Y", "ratio_proposed_Z",
+    "ratio_integration_X", "ratio_integration_Y", "ratio_integration_Z", "ratio_simulation_X", "ratio_simulation_Y",
+    "ratio_simulation_Z", "ratio_covariance_X", "ratio_covariance_Y", "ratio_covariance_Z", "ratio_lo_X",
+    "ratio_hi_X", "ratio_lo_Y", "ratio_hi_Y", "ratio_lo_Z", "ratio_hi_Z", "p_X", "p_Y", "p_Z", "joint_lo_X",
+    "joint_hi_X", "joint_lo_Y", "joint_hi_Y", "joint_lo_Z", "joint_hi_Z", "p_joint", "verdict", "sigma_claimed_um",
+    "sigma_hat_over_claimed", "sigma_hat_over_claimed_lo", "sigma_hat_over_claimed_hi", "sigma_truth_over_claimed",
+    "sigma_truth_over_claimed_lo", "sigma_truth_over_claimed_hi", "mean_residual_um", "mean_residual_p",
+    "precision_flags", "photo_correlation_x", "photo_correlation_x_lo", "photo_correlation_x_hi",
+    "photo_correlation_z", "photo_correlation_z_lo", "photo_correlation_z_hi", "ratio_correlated_X",
+    "ratio_correlated_Y", "ratio_correlated_Z", "comparator_n_measured", "comparator_repetitions",
+    "comparator_sigma_image_um", "comparator_sigma_image_truth_um", "comparator_repetition_correlation",
+    "comparator_measured_X_mm", "comparator_measured_Y_mm", "comparator_measured_Z_mm",
+    "comparator_measured_eq456_X_mm", "comparator_measured_eq456_Y_mm", "comparator_measured_eq456_Z_mm",
+    "comparator_predicted_covariance_X_mm", "comparator_predicted_covariance_Y_mm",
+    "comparator_predicted_covariance_Z_mm", "comparator_ratio_present_X", "comparator_ratio_present_Y",
+    "comparator_ratio_present_Z", "comparator_ratio_proposed_X", "comparator_ratio_proposed_Y",
+    "comparator_ratio_proposed_Z", "comparator_ratio_integration_X", "comparator_ratio_integration_Y",
+    "comparator_ratio_integration_Z", "comparator_ratio_simulation_X", "comparator_ratio_simulation_Y",
+    "comparator_ratio_simulation_Z", "comparator_ratio_covariance_X", "comparator_ratio_covariance_Y",
+    "comparator_ratio_covariance_Z", "comparator_ratio_lo_X", "comparator_ratio_hi_X", "comparator_ratio_lo_Y",
+    "comparator_ratio_hi_Y", "comparator_ratio_lo_Z", "comparator_ratio_hi_Z", "comparator_p_X", "comparator_p_Y",
+    "comparator_p_Z", "comparator_joint_lo_X", "comparator_joint_hi_X", "comparator_joint_lo_Y",
+    "comparator_joint_hi_Y", "comparator_joint_lo_Z", "comparator_joint_hi_Z", "comparator_p_joint",
+    "comparator_verdict", "n_measurable_plane1", "n_detected_plane1", "n_measurable_plane2", "n_detected_plane2",
+    "n_measurable_plane3", "n_detected_plane3", "error",
+)  # fmt: skip
+
+
+@pytest.mark.slow
+def test_known_orientation_writes_the_files_and_columns_it_wrote_before(tiny_run):
+    out = tiny_run
+    with open(out / "comparison.csv", newline="") as fh:
+        assert tuple(next(csv.reader(fh))) == KNOWN_ORIENTATION_HEADER
+    assert "orientation" not in (out / "config.resolved.yaml").read_text()
+    for case in ("good", "blind"):
+        folder = out / "cases" / case
+        assert not (folder / "check_points.csv").exists() and not (folder / "orientation.json").exists()
+        assert not (folder / "stages" / "orient.json").exists()
+    assert "Orientation from the photographs" not in (out / "report.md").read_text()
+    assert not list((out / "figures").glob("orientation_*"))

@@ -325,6 +325,29 @@ def _height_design(dev: np.ndarray) -> np.ndarray:
     return np.stack([np.ones(len(dev)), dev[:, 0], -dev[:, 1]], axis=-1)[:, None, :]
 
 
+def plan_joint_weight_coefficients(given_xz_m, points_xz_m) -> np.ndarray:
+    """(2M, 2M) Hallert's plan weight coefficients between every two coordinates of (M, 2) new points (object X, Z;
+    point-major: X, Z of point 0, then point 1, ...), r_j N^-1 r_k^T of his equal-weight adjustment on (n, 2)
+    control. The transformation's error is common to the points: mu^2 times this is their joint covariance
+    (without the pointing error i), and its diagonal is Hallert's 1/n + S^2/[ss]."""
+    g = _control(given_xz_m, 3, "plan_joint_weight_coefficients")
+    centroid, dev, _ = _plan_sums(g)
+    design = _plan_design(dev)
+    rows = _plan_design(np.asarray(points_xz_m, dtype=float) - centroid).reshape(-1, 4)
+    return rows @ np.linalg.inv(np.einsum("nai,naj->ij", design, design)) @ rows.T
+
+
+def height_joint_weight_coefficients(control_xz_m, points_xz_m) -> np.ndarray:
+    """(M, M) Hallert's height weight coefficients between the heights (object depth Y) of every two of (M, 2) new
+    points at object (X, Z), for control at (n, 2): mu^2 times this is their joint covariance without the pointing
+    error, and its diagonal is Hallert's Q_v."""
+    g = _control(control_xz_m, 4, "height_joint_weight_coefficients")
+    centroid, dev, _ = _height_sums(g)
+    design = _height_design(dev)
+    rows = _height_design(np.asarray(points_xz_m, dtype=float) - centroid)[:, 0, :]
+    return rows @ np.linalg.inv(np.einsum("nai,naj->ij", design, design)) @ rows.T
+
+
 def plan_covariance_m2(
     given_xz_m, points_xz_m, sigma_m=1.0, cov_m2: np.ndarray | None = None, pointing_error_m: float = 0.0
 ) -> np.ndarray:

@@ -60,9 +60,12 @@ class RelativeOrientation:
     epipolar line of its photo-1 partner (z1 - z2 in the normal case with the base along +X and c1 = c2);
     corrections_mm: (N, 2, 2) Gauss-Helmert corrections v per point, photo, (x, z) (observed + v satisfies the
     condition exactly); model_points_m: (N, 3) the intersected rays at model scale; model_cov_prior_m2:
-    (N, 3, 3) their covariance (sigma0 = 1), the orientation's uncertainty included (not the covariance between
-    points); inliers: (N,) the RANSAC consensus of the start, for screening only -- the adjustment uses every
-    point; iterations: Gauss-Helmert steps taken.
+    (N, 3, 3) their covariance (sigma0 = 1), the orientation's uncertainty included; model_own_cov_prior_m2:
+    (N, 3, 3) the part from each point's own observations (the intersection with the orientation held fixed);
+    model_gain_m_per_rad: (N, 3, 5) d(model point) / d(parameters), through which the orientation's error is
+    common to all points (joint_model_cov_prior_m2 gives the covariance between points); inliers: (N,) the
+    RANSAC consensus of the start, for screening only -- the adjustment uses every point; iterations:
+    Gauss-Helmert steps taken.
     """
 
     camera1: CameraModel
@@ -77,6 +80,8 @@ class RelativeOrientation:
     corrections_mm: np.ndarray
     model_points_m: np.ndarray
     model_cov_prior_m2: np.ndarray
+    model_own_cov_prior_m2: np.ndarray
+    model_gain_m_per_rad: np.ndarray
     inliers: np.ndarray
     iterations: int
 
@@ -98,6 +103,17 @@ class RelativeOrientation:
     def model_cov_m2(self) -> np.ndarray:
         """(N, 3, 3) a-posteriori covariance of the model points, sigma0^2 model_cov_prior_m2."""
         return self.sigma0**2 * self.model_cov_prior_m2
+
+    def joint_model_cov_prior_m2(self) -> np.ndarray:
+        """(3N, 3N) covariance of all model points together (sigma0 = 1), point-major (x, y, z of point 0, then
+        point 1, ...): each point's own block plus G cov_prior_rad2 G^T between every two, G the gains. Points
+        share nothing else to first order (_model_point_covariance)."""
+        n = len(self.model_points_m)
+        g = self.model_gain_m_per_rad.reshape(3 * n, N_PARAMETERS)
+        cov = g @ self.cov_prior_rad2 @ g.T
+        for k in range(n):
+            cov[3 * k : 3 * k + 3, 3 * k : 3 * k + 3] += self.model_own_cov_prior_m2[k]
+        return cov
 
     def exposures(self) -> tuple[Exposure, Exposure]:
         """The two photos as Exposures in the model frame (photo 1 at the origin, unrotated)."""
@@ -353,7 +369,7 @@ def relative_orientation(
     y_parallax = y_parallax_mm(f1, f2, c1, c2, cam2_from_model, base_m)
     e1, e2 = _exposures(camera1, camera2, cam2_from_model, base_m)
     inter = intersect_lsq([e1, e2], np.stack([f1, f2], axis=1), cov_mm2=cov)
-    points_cov = _model_point_covariance(e1, e2, inter.points_m, x, q, cov_x)
+    own_cov, gain_x = _model_point_covariance(e1, e2, inter.points_m, x, q)
     return RelativeOrientation(
         camera1=camera1,
         camera2=camera2,
@@ -366,14 +382,18 @@ def relative_orientation(
         y_parallax_mm=y_parallax,
         corrections_mm=v.reshape(n, 2, 2),
         model_points_m=inter.points_m,
-        model_cov_prior_m2=points_cov,
+        model_cov_prior_m2=own_cov + gain_x @ cov_x @ gain_x.transpose(0, 2, 1),
+        model_own_cov_prior_m2=own_cov,
+        model_gain_m_per_rad=gain_x,
         inliers=inliers,
         iterations=it,
     )
 
 
-def _model_point_covariance(e1, e2, points_m, x, q, cov_x) -> np.ndarray:
-    """(N, 3, 3) covariance of the intersected points X_j = g(l_j, x(l)), l all observations, x the orientation.
+def _model_point_covariance(e1, e2, points_m, x, q) -> tuple[np.ndarray, np.ndarray]:
+    """The two terms of the covariance of the intersected points X_j = g(l_j, x(l)), l all observations, x the
+    orientation: (N, 3, 3) G_l Q_j G_l^T (the point's own observations) and (N, 3, 5) G_x (the gain of the
+    orientation's error, common to all points).
 
     dX_j/dl_i = G_l delta_ij + G_x D_i with G_l = N_j^-1 A_j^T W_j (the intersection's gain), G_x = -G_l H_j (H_j:
     d film / d x at fixed X) and D_i = -cov_x a_i b_i^T / qww_i (the Gauss-Helmert estimate's dependence on point
@@ -381,6 +401,7 @@ def _model_point_covariance(e1, e2, points_m, x, q, cov_x) -> np.ndarray:
     plus a cross term G_l Q_j D_j^T G_x^T and its transpose -- which vanishes: G_l Q_j b_j = N_j^-1 A_j^T b_j and
     A_j^T b_j = dF_j/dX_j = 0, since moving the object point keeps its two rays coplanar. A point's own
     observations and the orientation are therefore uncorrelated to first order, and only the two terms remain.
+    Between two points j != k the same argument leaves G_x,j cov_x G_x,k^T alone.
     """
     n = len(points_m)
     rot, d_rot = _rotation_derivatives(*x[:3])
@@ -396,4 +417,4 @@ def _model_point_covariance(e1, e2, points_m, x, q, cov_x) -> np.ndarray:
     atw = np.einsum("nki,nkl->nil", jac, np.linalg.inv(q))
     gain = np.linalg.solve(np.einsum("nil,nlj->nij", atw, jac), atw)  # G_l (N, 3, 4)
     g_x = -gain @ h  # (N, 3, 5)
-    return gain @ q @ gain.transpose(0, 2, 1) + g_x @ cov_x @ g_x.transpose(0, 2, 1)
+    return gain @ q @ gain.transpose(0, 2, 1), g_x

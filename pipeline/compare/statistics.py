@@ -34,6 +34,24 @@ def effective_dof(per_point_var: np.ndarray, repetitions: int = 1) -> np.ndarray
     return repetitions * v.sum(axis=0) ** 2 / (v**2).sum(axis=0)
 
 
+def quadratic_form_dof(cov: np.ndarray) -> float:
+    """Satterthwaite degrees of freedom (tr C)^2 / tr(C^2) of a sum of squares of jointly normal errors with
+    covariance C (n, n): its mean tr C and variance 2 tr(C^2) are those of tr C chi2_nu / nu. For uncorrelated
+    errors (C diagonal) it is effective_dof; errors that share a component (check points after one similarity)
+    are worth fewer."""
+    c = np.asarray(cov, dtype=float)
+    return float(np.trace(c) ** 2 / np.sum(c * c.T))
+
+
+def quadratic_form_correlation(cov: np.ndarray, groups: list[np.ndarray]) -> np.ndarray:
+    """(g, g) correlation of the sums of squares over the index groups of jointly normal errors with covariance
+    cov (n, n): Cov(S_a, S_b) = 2 ||C_ab||_F^2 (sum_of_squares_correlation for correlated points)."""
+    c = np.asarray(cov, dtype=float)
+    m = np.array([[np.sum(c[np.ix_(a, b)] ** 2) for b in groups] for a in groups])
+    d = np.sqrt(np.diag(m))
+    return m / np.outer(d, d)
+
+
 def ratio_interval(nu: np.ndarray, level: float = 0.95, nu_sigma: float | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Central `level` interval of measured RMS / predicted RMS when the prediction is right.
 

@@ -9,6 +9,7 @@ from ..compare.statistics import calibration
 from ..config import AXES, Config
 from .markdown import counts_text as _counts
 from .markdown import number as _f
+from .orientation import orientation_markdown
 
 
 def mode_columns(prefix: str, m) -> dict[str, object]:
@@ -185,6 +186,7 @@ def run_markdown(config: Config, outcomes, figure_names: list[tuple[str, str]]) 
         out.append("")
         for mode in ("comparator", "image"):
             out.extend(_mode_table(outcomes, mode))
+        out.extend(orientation_markdown(ok))
     if failed:
         out.append("## Failed cases")
         out.append("")

@@ -83,3 +83,37 @@ def residual_histogram(residuals_um: np.ndarray, sigma_um: float, title: str) ->
     ax.set_title(title)
     ax.legend(fontsize=8)
     return _png(fig)
+
+
+def orientation_map(grid_x_m, grid_z_m, m_plan_mm, m_height_mm, control_xz_m, check_xz_m, check_errors_mm,
+                    title: str) -> bytes:  # fmt: skip
+    """Two panels over the model in object (X, Z): Hallert's predicted plan m as contours with the check points'
+    measured (X, Z) errors as arrows, and his height m with the check points coloured by their measured depth (Y)
+    error. grid_*: (G, H) mesh; m_*: (G, H) mm; control_xz_m: (n, 2); check_xz_m: (M, 2); check_errors_mm: (M, 3).
+    Targets of several planes at one plan position overlap: the control is drawn on top."""
+    fig, (ax_p, ax_h) = plt.subplots(1, 2, figsize=(12.0, 5.2))
+    for ax, m, what in ((ax_p, m_plan_mm, "plan (X, Z)"), (ax_h, m_height_mm, "height (depth Y)")):
+        cs = ax.contourf(grid_x_m, grid_z_m, m, levels=12, cmap="Greys", alpha=0.55)
+        ax.contour(grid_x_m, grid_z_m, m, levels=cs.levels, colors="k", linewidths=0.4, alpha=0.6)
+        fig.colorbar(cs, ax=ax, orientation="horizontal", pad=0.14, shrink=0.8, label=f"Hallert m, {what} (mm)")
+        ax.set_xlabel("X (m)")
+        ax.set_ylabel("Z (m)")
+        ax.set_aspect("equal", adjustable="box")
+        ax.grid(alpha=0.3)
+    e = check_errors_mm
+    scale = float(np.percentile(np.hypot(e[:, 0], e[:, 2]), 90)) if len(e) else 1.0
+    extent = float(np.ptp(np.concatenate([check_xz_m[:, 0], control_xz_m[:, 0]]))) or 1.0
+    arrow_m = 0.08 * extent  # the 90th-percentile error drawn this long
+    ax_p.quiver(check_xz_m[:, 0], check_xz_m[:, 1], e[:, 0], e[:, 2], color="tab:blue", angles="xy",
+                scale_units="xy", scale=(scale or 1.0) / arrow_m, label="check: measured (X, Z) error")  # fmt: skip
+    ax_p.set_title(f"plan: arrows {scale:.2g} mm ≈ {arrow_m:.2g} m", fontsize=9)
+    vmax = float(np.abs(e[:, 1]).max()) if len(e) else 1.0
+    sc = ax_h.scatter(check_xz_m[:, 0], check_xz_m[:, 1], c=e[:, 1], cmap="coolwarm", vmin=-vmax, vmax=vmax, s=30,
+                      edgecolors="k", linewidths=0.3, zorder=3, label="check: measured Y error")  # fmt: skip
+    fig.colorbar(sc, ax=ax_h, shrink=0.8, label="measured Y error (mm)")
+    ax_h.set_title("height: check points coloured by their error", fontsize=9)
+    for ax in (ax_p, ax_h):
+        ax.plot(control_xz_m[:, 0], control_xz_m[:, 1], "^", color="tab:red", ms=8, zorder=4, label="control")
+    ax_p.legend(fontsize=7, loc="upper right")
+    fig.suptitle(title)
+    return _png(fig)

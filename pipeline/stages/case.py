@@ -1,7 +1,9 @@
-"""One case of the closed loop: predict → render → detect → triangulate → compare, from plain arguments so that
-it runs the same in this process, in a local process pool or on a Dask worker. Each stage leaves its outputs in
-the run folder and a stamp under cases/<case>/stages/, written last: a re-run skips what is finished (render
-and detect are the costly stages), and a killed run resumes. A failing case is reported and the others go on.
+"""One case of the closed loop: predict → render → detect → (orient) → triangulate → compare, from plain arguments
+so that it runs the same in this process, in a local process pool or on a Dask worker. A case oriented from its
+photos (`orientation: photos`) has the orient stage (stages/orient.py) between detect and compare. Each stage
+leaves its outputs in the run folder and a stamp under cases/<case>/stages/, written last: a re-run skips what is
+finished (render and detect are the costly stages, orient when its inputs' key is unchanged), and a killed run
+resumes. A failing case is reported and the others go on.
 """
 
 from __future__ import annotations
@@ -35,8 +37,21 @@ from ..imaging.variant import choose_variant
 from ..testfield.grid import build_test_object
 from ..testfield.plates import plate_layout
 from ..testfield.visibility import REASONS
+from . import orient
+from .observations import observations, read_table, table_from_rows
+from .orient import OrientedCase
+
+_read_table = read_table  # the name benchmarks/bench_compare.py uses
 
 STAGES = ("predict", "render", "detect", "compare")
+ORIENT_STAGE = "orient"
+
+
+def stages_of(config: Config) -> tuple[str, ...]:
+    """The stages of this config's run, orient among them only when a case is oriented from its photos."""
+    if not any(c.orientation.from_photos for c in config.cases):
+        return STAGES
+    return (*STAGES[:3], ORIENT_STAGE, *STAGES[3:])
 
 
 @dataclass
@@ -52,6 +67,7 @@ class CaseOutcome:
     seconds: dict[str, float] = field(default_factory=dict)
     n_detected_per_plane: np.ndarray | None = None  # (P,) targets detected on both photos (first repetition)
     count_differences: list[tuple[int, str]] = field(default_factory=list)  # (target_id, why) predicted != found
+    orientation: OrientedCase | None = None  # orientation from the photos: check points and summary
 
 
 def case_dir(run_dir: Path, config: Config, case_index: int) -> Path:
@@ -63,12 +79,15 @@ def _stamp(folder: Path, stage: str, record: dict) -> None:
 
 
 def finished_stages(run_dir: Path, config: Config) -> dict[str, int]:
-    """How many cases have finished each stage (read from the stamps; works for any executor)."""
-    counts = dict.fromkeys(STAGES, 0)
-    for i in range(len(config.cases)):
+    """How many cases have finished each stage (read from the stamps; works for any executor). A case with known
+    orientation has nothing to orient: it counts as oriented once detected."""
+    stages = stages_of(config)
+    counts = dict.fromkeys(stages, 0)
+    for i, case in enumerate(config.cases):
         stamps = case_dir(run_dir, config, i) / "stages"
-        for stage in STAGES:
-            if (stamps / f"{stage}.json").is_file():
+        for stage in stages:
+            own = "detect" if stage == ORIENT_STAGE and not case.orientation.from_photos else stage
+            if (stamps / f"{own}.json").is_file():
                 counts[stage] += 1
     return counts
 
@@ -86,48 +105,6 @@ def _stage_render(config: Config, ci: int, folder: Path, get_renderer) -> None:
     for ei, exposure in enumerate(case_exposures(config, config.cases[ci])):
         cache.update_exposure(folder / cache.exposure_name(ei), config, ci, ei, exposure, variant,
                               config.render.roi, get_renderer)  # fmt: skip
-
-
-_TABLE_KEYS = ("target_id", "x_mm", "z_mm", "sigma_x_um", "sigma_z_um", "rho_xz")
-
-
-def _table(rows: list[dict[str, object]]) -> dict[str, np.ndarray]:
-    """The columns observations() needs, as arrays; a table from before the film sigmas has NaN for them."""
-    out = {}
-    for k in _TABLE_KEYS:
-        values = [r.get(k, float("nan")) for r in rows]
-        out[k] = np.array(values, dtype=int if k == "target_id" else float).reshape(len(rows))
-    return out
-
-
-def _read_table(path: Path) -> dict[str, np.ndarray]:
-    with open(path, newline="", encoding="utf-8") as fh:
-        return _table([{k: (int(v) if k == "target_id" else float(v)) for k, v in r.items() if k in _TABLE_KEYS}
-                       for r in csv.DictReader(fh)])  # fmt: skip
-
-
-def observations(tables: list[dict[str, np.ndarray]]):
-    """(ids (N,), film (N, 2, 2), film covariance (N, 2, 2, 2)) for the targets detected on both photos of a pair
-    of detection tables: (x, z) in mm on photo 1 and photo 2, and the detector's own 2 x 2 covariance of each
-    (mm^2; NaN for tables without it)."""
-    a, b = tables
-    ids = np.intersect1d(a["target_id"], b["target_id"])
-    ia = {t: i for i, t in enumerate(a["target_id"])}
-    ib = {t: i for i, t in enumerate(b["target_id"])}
-    ka = np.array([ia[t] for t in ids], dtype=int)
-    kb = np.array([ib[t] for t in ids], dtype=int)
-    film = np.stack(
-        [np.column_stack([a["x_mm"][ka], a["z_mm"][ka]]), np.column_stack([b["x_mm"][kb], b["z_mm"][kb]])], axis=1
-    )
-    cov = np.stack([_film_cov(a, ka), _film_cov(b, kb)], axis=1)
-    return ids, film.reshape(len(ids), 2, 2), cov.reshape(len(ids), 2, 2, 2)
-
-
-def _film_cov(table: dict[str, np.ndarray], rows: np.ndarray) -> np.ndarray:
-    """(n, 2, 2) film covariance in mm^2 of the table's rows, from sigma_x_um, sigma_z_um and rho_xz."""
-    sx, sz = table["sigma_x_um"][rows] * 1e-3, table["sigma_z_um"][rows] * 1e-3
-    cxz = table["rho_xz"][rows] * sx * sz
-    return np.stack([np.stack([sx * sx, cxz], -1), np.stack([cxz, sz * sz], -1)], -2)
 
 
 class _Detector:
@@ -190,7 +167,7 @@ def _stage_detect(config: Config, ci: int, folder: Path, get_renderer) -> tuple[
             stamp["truth"] = record.get("truth_hash")
         key = exp / "stages" / f"{path.stem}.json"
         if path.is_file() and key.is_file() and json.loads(key.read_text(encoding="utf-8")) == stamp:
-            return _read_table(path)
+            return read_table(path)
         detector = detector or _Detector(config, ci)
         if rep == 0:
             image = read_exr(exp / runfolder.IMAGE_EXR)
@@ -212,7 +189,7 @@ def _stage_detect(config: Config, ci: int, folder: Path, get_renderer) -> tuple[
             precision["error"] = ""
             runfolder.write_text(exp / runfolder.PRECISION_JSON, json.dumps(precision, indent=1) + "\n")
         runfolder.write_text(key, json.dumps(stamp) + "\n")
-        return _table(rows)
+        return table_from_rows(rows)
 
     obs = [observations([table(n, 0) for n in names])]
     reps = 1 if config.render.sensor.is_identity else image_repetitions(config, ci, obs[0], obj)
@@ -233,7 +210,9 @@ def run_case(config: Config, case_index: int, run_dir: str, workers: int = 1) ->
         outcome.prediction = predict_case(config, case, obj, case_seed(config, case_index), workers)
         _stamp(folder, "predict", {"seconds": time.perf_counter() - t0})
         get_renderer = cache.LazyRenderer(config)  # one scene build for the renders and the realisations
-        for stage in ("render", "detect", "compare"):
+        for stage in stages_of(config)[1:]:
+            if stage == ORIENT_STAGE and not case.orientation.from_photos:
+                continue
             t0 = time.perf_counter()
             extra = {}
             if stage == "render":
@@ -241,6 +220,8 @@ def run_case(config: Config, case_index: int, run_dir: str, workers: int = 1) ->
             elif stage == "detect":
                 obs, tracing_s = _stage_detect(config, case_index, folder, get_renderer)
                 extra = {"realisation_tracing_seconds": tracing_s}
+            elif stage == ORIENT_STAGE:
+                outcome.orientation, extra = orient.orient_case(config, case_index, folder, obj)
             else:
                 _stage_compare(config, case_index, folder, obj, obs, outcome, workers)
             outcome.seconds[stage] = time.perf_counter() - t0

@@ -21,8 +21,9 @@ from ..errors import PipelineError, RunFolderError
 from ..report import figures
 from ..report.closed_loop import mode_columns, run_markdown
 from ..report.html import markdown_to_html
+from ..report.orientation import orientation_columns, orientation_figure
 from ..testfield.grid import build_test_object
-from .case import STAGES, CaseOutcome, case_dir, finished_stages, run_case
+from .case import CaseOutcome, case_dir, finished_stages, run_case, stages_of
 
 
 def prepare_run_dir(config: Config, path: Path, overwrite: bool) -> Path:
@@ -120,7 +121,7 @@ def main(config: Config, run_dir: Path, overwrite: bool = False, *, workers: int
     try:
         futures = [executor.submit(run_case, config, i, str(run_dir.resolve()), 1)
                    for i in range(len(config.cases))]  # fmt: skip
-        with runfolder.stage_bars(STAGES, len(config.cases), enabled=show_progress) as update:
+        with runfolder.stage_bars(stages_of(config), len(config.cases), enabled=show_progress) as update:
             while True:
                 done, pending = wait(futures, timeout=0.5)
                 update(finished_stages(run_dir, config))
@@ -175,6 +176,8 @@ def write_report(config: Config, run_dir: Path, outcomes: list[CaseOutcome]) -> 
         for mode, prefix in (("image", ""), ("comparator", "comparator_")):
             if mode in o.modes:
                 row.update(mode_columns(prefix, o.modes[mode]))
+        if o.orientation is not None:  # only cases oriented from their photos: other configs' files as before
+            row.update(orientation_columns(o.orientation.summary))
         if o.prediction is not None and o.prediction.measurable is not None and o.n_detected_per_plane is not None:
             for k, (m, d) in enumerate(zip(o.prediction.measurable.n_per_plane, o.n_detected_per_plane), start=1):
                 row[f"n_measurable_plane{k}"], row[f"n_detected_plane{k}"] = int(m), int(d)
@@ -207,6 +210,12 @@ def write_report(config: Config, run_dir: Path, outcomes: list[CaseOutcome]) -> 
         sig = float(np.sqrt(np.mean(res**2))) if res.size else 1.0
         images["image_residuals.png"] = figures.residual_histogram(res, sig, "image residuals, all cases")
         captions.append(("image_residuals.png", "Histogram of image residuals (detected − true), all cases"))
+    for o in ok:
+        if o.orientation is not None:
+            name = f"orientation_case_{o.name}.png"
+            images[name] = orientation_figure(o.orientation, f"case {o.name}")
+            captions.append((name, f"Orientation from the photos, case {o.name}: Hallert's predicted m over the "
+                                   "model beside the measured check-point errors (docs/orientation.md)"))  # fmt: skip
     for name, data in images.items():
         runfolder.write_bytes(run_dir / "figures" / name, data)
     md = run_markdown(config, outcomes, captions)
