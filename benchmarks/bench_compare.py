@@ -24,6 +24,7 @@ sys.path.insert(0, str(REPO))
 from pipeline.compare import modes  # noqa: E402
 from pipeline.config import load_config  # noqa: E402
 from pipeline.stages import case as run  # noqa: E402
+from pipeline.stages.observations import observations, read_table  # noqa: E402
 from pipeline.testfield.grid import build_test_object  # noqa: E402
 
 
@@ -48,8 +49,8 @@ def main() -> None:
         ci = names.index(name)
         t0 = time.perf_counter()
         folder = run.case_dir(Path(args.run_dir), config, ci)
-        tables = [run._read_table(folder / f"station{k}" / "detections.csv") for k in (1, 2)]
-        base = run.observations(tables)
+        tables = [read_table(folder / f"station{k}" / "detections.csv") for k in (1, 2)]
+        base = observations(tables)
         image = modes.evaluate(config, ci, obj, [base], "image", None)
         sigma = float(np.hypot(sigma_c, image.sigma_image_um * 1e-3))
 

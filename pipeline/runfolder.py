@@ -101,16 +101,25 @@ def write_text(path: Path, text: str) -> None:
     write_bytes(path, text.encode("utf-8"))
 
 
-def _cell(v: object) -> str:
+# Detection tables carry film coordinates whose noise is a few nm (0.002 um on a 24 MP frame): 6 decimals of a mm
+# would round them by up to 0.5 nm, add ~2 % to their variance and make a resumed run (which reads the table back)
+# differ from a fresh one (which has the floats in memory). They are written exactly instead, and their stamps carry
+# this version so that a table written with 6 decimals is detected again.
+DETECTION_TABLE_FORMAT = 2
+
+
+def _cell(v: object, exact: bool = False) -> str:
     if isinstance(v, float):
-        return "" if math.isnan(v) else f"{v:.6f}"
+        if math.isnan(v):
+            return ""
+        return repr(float(v)) if exact else f"{v:.6f}"  # repr: the shortest string that reads back to the same float
     return str(v)
 
 
-def write_csv(path: Path, rows: list[dict[str, object]]) -> None:
+def write_csv(path: Path, rows: list[dict[str, object]], exact: bool = False) -> None:
     """Rows may differ in keys (e.g. published columns only for some cases); the header is their union in
     first-seen order and missing cells stay empty. Floats are written with 6 decimals so that the same config
-    gives a byte-identical file."""
+    gives a byte-identical file, or exactly (shortest round-trip repr) when they are read back as data."""
     header: list[str] = []
     for row in rows:
         header.extend(k for k in row if k not in header)
@@ -118,7 +127,7 @@ def write_csv(path: Path, rows: list[dict[str, object]]) -> None:
     writer = csv.writer(buf, lineterminator="\n")
     writer.writerow(header)
     for row in rows:
-        writer.writerow([_cell(row[k]) if k in row else "" for k in header])
+        writer.writerow([_cell(row[k], exact) if k in row else "" for k in header])
     write_text(path, buf.getvalue())
 
 
@@ -214,9 +223,9 @@ def stage_bars(stages: tuple[str, ...], total: int, enabled: bool = True) -> Ite
         yield update
 
 
-def write_table(path: Path, rows: list[dict[str, object]], columns: tuple[str, ...]) -> None:
+def write_table(path: Path, rows: list[dict[str, object]], columns: tuple[str, ...], exact: bool = False) -> None:
     """write_csv, but a table with no rows still gets the header (a reader can tell 'none' from 'missing')."""
     if rows:
-        write_csv(path, rows)
+        write_csv(path, rows, exact)
     else:
         write_text(path, ",".join(columns) + "\n")

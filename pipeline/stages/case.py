@@ -38,10 +38,8 @@ from ..testfield.grid import build_test_object
 from ..testfield.plates import plate_layout
 from ..testfield.visibility import REASONS
 from . import orient
-from .observations import observations, read_table, table_from_rows
+from .observations import observations, read_table
 from .orient import OrientedCase
-
-_read_table = read_table  # the name benchmarks/bench_compare.py uses
 
 STAGES = ("predict", "render", "detect", "compare")
 ORIENT_STAGE = "orient"
@@ -162,7 +160,7 @@ def _stage_detect(config: Config, ci: int, folder: Path, get_renderer) -> tuple[
         exp = folder / name
         path = exp / runfolder.realisation_detections_csv(rep)
         record = json.loads((exp / runfolder.RENDER_JSON).read_text(encoding="utf-8"))
-        stamp = {"render": record["hash"], "detect": _detector_hash()}
+        stamp = {"render": record["hash"], "detect": _detector_hash(), "table": runfolder.DETECTION_TABLE_FORMAT}
         if rep == 0:  # its precision.json is judged against truth.csv
             stamp["truth"] = record.get("truth_hash")
         key = exp / "stages" / f"{path.stem}.json"
@@ -175,7 +173,7 @@ def _stage_detect(config: Config, ci: int, folder: Path, get_renderer) -> tuple[
             image, seconds = cache.realisation_image(exp, config, ci, names.index(name), rep, get_renderer)
             tracing_s += seconds
         result, rows, seconds = detector.detect(image, names.index(name))
-        runfolder.write_table(path, rows, DETECTION_COLUMNS)
+        runfolder.write_table(path, rows, DETECTION_COLUMNS, exact=True)
         if rep == 0:
             # the detect stage's precision against truth (as `pipeline detect` reports it), kept per exposure
             # so that the run's detect_summary.csv needs no second detection
@@ -189,7 +187,7 @@ def _stage_detect(config: Config, ci: int, folder: Path, get_renderer) -> tuple[
             precision["error"] = ""
             runfolder.write_text(exp / runfolder.PRECISION_JSON, json.dumps(precision, indent=1) + "\n")
         runfolder.write_text(key, json.dumps(stamp) + "\n")
-        return table_from_rows(rows)
+        return read_table(path)  # what a resumed run reads: the same floats either way
 
     obs = [observations([table(n, 0) for n in names])]
     reps = 1 if config.render.sensor.is_identity else image_repetitions(config, ci, obs[0], obj)

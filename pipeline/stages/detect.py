@@ -74,9 +74,8 @@ def main(config: Config, run_dir: Path, overwrite: bool = False, *, cases: list[
                     )
                 result = detect_image(image, layout, n_targets, settings, camera)
                 seconds = time.perf_counter() - t0
-                runfolder.write_table(
-                    folder / runfolder.DETECTIONS_CSV, detection_rows(result, camera), DETECTION_COLUMNS
-                )
+                runfolder.write_table(folder / runfolder.DETECTIONS_CSV, detection_rows(result, camera),
+                                      DETECTION_COLUMNS, exact=True)  # fmt: skip
                 runfolder.write_table(folder / runfolder.REJECTIONS_CSV, rejection_rows(result), REJECTION_COLUMNS)
                 row.update({"image": image_path.name, "seconds": round(seconds, 3),
                             "megapixels_per_s": image.size / 1e6 / seconds})  # fmt: skip

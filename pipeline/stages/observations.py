@@ -11,7 +11,7 @@ import numpy as np
 _TABLE_KEYS = ("target_id", "x_mm", "z_mm", "sigma_x_um", "sigma_z_um", "rho_xz")
 
 
-def table_from_rows(rows: list[dict[str, object]]) -> dict[str, np.ndarray]:
+def _table_from_rows(rows: list[dict[str, object]]) -> dict[str, np.ndarray]:
     """The columns observations() needs, as arrays; a table from before the film sigmas has NaN for them."""
     out = {}
     for k in _TABLE_KEYS:
@@ -21,11 +21,11 @@ def table_from_rows(rows: list[dict[str, object]]) -> dict[str, np.ndarray]:
 
 
 def read_table(path: Path) -> dict[str, np.ndarray]:
-    """detections.csv (or detections_repK.csv) as table_from_rows gives it."""
+    """detections.csv (or detections_repK.csv) as arrays: the columns observations() needs."""
     with open(path, newline="", encoding="utf-8") as fh:
         rows = [{k: (int(v) if k == "target_id" else float(v)) for k, v in r.items() if k in _TABLE_KEYS}
                 for r in csv.DictReader(fh)]  # fmt: skip
-    return table_from_rows(rows)
+    return _table_from_rows(rows)
 
 
 def observations(tables: list[dict[str, np.ndarray]]):
