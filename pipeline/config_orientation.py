@@ -84,7 +84,9 @@ class OrientationConfig(_Model):
                 "expected a `control:` block with method photos (which targets are control points), found none; "
                 "fix: add control: {pattern: corners4}"
             )
-        extra = sorted(self.model_fields_set - {"method"})
+        # settings at their defaults are no settings: a dumped config (model_dump) spells them out and must parse
+        extra = sorted(k for k in self.model_fields_set - {"method"}
+                       if getattr(self, k) != type(self).model_fields[k].default)  # fmt: skip
         if self.method == "known" and extra:
             raise ValueError(
                 f"expected no control settings with method known (the stations are the orientation), found {extra}; "

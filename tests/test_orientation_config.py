@@ -40,6 +40,14 @@ def test_known_is_the_default_and_stays_out_of_the_resolved_config():
     assert parse_config(_with_orientation("known")) == cfg == parse_config(_with_orientation({"method": "known"}))
 
 
+def test_a_dumped_config_parses_back_to_the_same_config():
+    """model_dump spells out every default (tests and tools build configs that way): a known orientation's
+    defaults are not "control settings", and a photos block keeps its own."""
+    for orientation in ("known", {"method": "photos", "control": {"pattern": "corners4"}, "control_sigma_mm": 2.0}):
+        cfg = parse_config(_with_orientation(orientation))
+        assert parse_config(cfg.model_dump(mode="json")) == cfg
+
+
 def test_photos_resolves_with_its_defaults_and_loads_back():
     cfg = parse_config(_photos(pattern="corners4"))
     o = cfg.cases[0].orientation
