@@ -22,7 +22,9 @@ TINY_ORIENT = {
     "compare": {"comparator_repetitions": 3, "image_repetitions": 1},
     "test_object": {"planes_y_m": [0, 2], "x_m": {"start": 0, "stop": 6, "step": 1.5},
                     "z_m": {"start": 0, "stop": 3, "step": 1}, "target_diameter_m": 0.15},
-    "cameras": {"aps": {"principal_distance_mm": 20, "format_mm": [23.6, 15.6], "pixel_pitch_um": 7.5}},
+    "cameras": {"aps": {"principal_distance_mm": 20, "format_mm": [23.6, 15.6], "pixel_pitch_um": 7.5},
+                # the blind case measures nothing whatever its pixels: coarse ones keep its two renders cheap
+                "aps-coarse": {"principal_distance_mm": 20, "format_mm": [23.6, 15.6], "pixel_pitch_um": 40}},
     "render": {"roi": True},
     "cases": [
         {"name": "conv", "camera": "aps",
@@ -31,7 +33,7 @@ TINY_ORIENT = {
          "orientation": {"method": "photos", "control": {"pattern": "spread8"}, "control_sigma_mm": 0.005,
                          "control_noise_seed": 3}},
         # looking away from the object: nothing measured, so its control cannot be found (a run-time error)
-        {"name": "blind", "camera": "aps",
+        {"name": "blind", "camera": "aps-coarse",
          "stations": [{"position_m": [0.412, 10.409, 1.5], "rotation_deg": [0, 180, 0]},
                       {"position_m": [5.588, 10.409, 1.5], "rotation_deg": [0, 180, 0]}],
          "orientation": {"method": "photos", "control": {"ids": [0, 4, 15, 19]}}},
