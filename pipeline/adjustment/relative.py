@@ -31,6 +31,7 @@ from ..camera.exposure import Exposure
 from ..camera.frames import CV_FROM_CAM, cam_from_object, rotation_deg_from
 from ..camera.model import CameraModel
 from ..errors import AdjustmentError
+from .checks import checked_covariances
 from .intersection import intersect_lsq
 
 N_PARAMETERS = 5
@@ -207,7 +208,7 @@ def _observation_cov(n: int, sigma_mm, cov_mm2) -> np.ndarray:
     """(N, 2, 2, 2) covariance per point, photo, (x, z) x (x, z)."""
     if cov_mm2 is not None:
         cov = np.asarray(cov_mm2, dtype=float)
-        what = f"cov_mm2 of shape ({n}, 2, 2, 2) (point, photo, 2 x 2)"
+        what = "cov_mm2"
     else:
         sig = np.broadcast_to(np.asarray(sigma_mm, dtype=float), (n, 2, 2)) if np.ndim(sigma_mm) in (0, 3) else None
         if sig is None or not np.all(np.isfinite(sig)) or np.any(sig <= 0):
@@ -218,19 +219,7 @@ def _observation_cov(n: int, sigma_mm, cov_mm2) -> np.ndarray:
         cov = np.zeros((n, 2, 2, 2))
         cov[..., 0, 0], cov[..., 1, 1] = sig[..., 0] ** 2, sig[..., 1] ** 2
         what = "sigma_mm"
-    if cov.shape != (n, 2, 2, 2) or not np.all(np.isfinite(cov)):
-        raise AdjustmentError(
-            f"relative_orientation: expected {what}, found shape {cov.shape}; fix: give one 2 x 2 film covariance "
-            "per point and photo"
-        )
-    try:
-        np.linalg.cholesky(cov)
-    except np.linalg.LinAlgError as exc:
-        raise AdjustmentError(
-            f"relative_orientation: expected positive-definite {what}, found a singular or indefinite one; fix: check "
-            "the covariances' units and symmetry"
-        ) from exc
-    return cov
+    return checked_covariances(cov, (n, 2, 2, 2), "relative_orientation", what, "point and photo (2 x 2 film)")
 
 
 def _initial_parameters(

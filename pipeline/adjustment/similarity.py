@@ -25,6 +25,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from ..errors import AdjustmentError
+from .checks import checked_covariances
 
 N_PARAMETERS = 7
 # The second singular value of the centred control points below this fraction of the first: collinear, the
@@ -85,19 +86,7 @@ def _points(a, what: str) -> np.ndarray:
 def _weight_matrices(n: int, sigma_m, cov_m2) -> tuple[np.ndarray, bool]:
     """(n, 3, 3) weight matrices C^-1 and whether every one is a multiple of the identity (closed form exact)."""
     if cov_m2 is not None:
-        cov = np.asarray(cov_m2, dtype=float)
-        if cov.shape != (n, 3, 3) or not np.all(np.isfinite(cov)):
-            raise AdjustmentError(
-                f"fit_similarity: expected cov_m2 of shape ({n}, 3, 3) with finite entries, found shape {cov.shape}; "
-                "fix: pass one 3 x 3 covariance per control point"
-            )
-        try:
-            np.linalg.cholesky(cov)
-        except np.linalg.LinAlgError as exc:
-            raise AdjustmentError(
-                "fit_similarity: expected positive-definite covariances cov_m2, found a singular or indefinite one; "
-                "fix: check the covariances' units and symmetry"
-            ) from exc
+        cov = checked_covariances(cov_m2, (n, 3, 3), "fit_similarity", "cov_m2", "control point (3 x 3)")
         w = np.linalg.inv(cov)
         iso = np.allclose(w, np.trace(w, axis1=1, axis2=2)[:, None, None] / 3 * np.eye(3), rtol=1e-12, atol=0)
         return w, bool(iso)
