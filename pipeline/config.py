@@ -110,8 +110,8 @@ class TestObjectConfig(_Model):
 
     def target_points_m(self) -> np.ndarray:
         """(N, 3) object coordinates of the targets by id: plane by plane, then by Z row (bottom first), then by X
-        column (left first). testfield/grid.py numbers them so (tests/test_orientation_config.py pins the two
-        equal); here so that control ids are checked at the boundary."""
+        column (left first). testfield/grid.build_test_object takes them from here, so that the control ids the
+        config checks at the boundary are the targets' ids."""
         xs, zs = self.x_m.values(), self.z_m.values()
         zz, xx = np.meshgrid(zs, xs, indexing="ij")
         return np.concatenate([np.column_stack([xx.ravel(), np.full(xx.size, y), zz.ravel()]) for y in self.planes_y_m])

@@ -28,17 +28,11 @@ class TestObject:
 
 
 def build_test_object(spec: TestObjectConfig) -> TestObject:
-    xs, zs = spec.x_m.values(), spec.z_m.values()
-    zz, xx = np.meshgrid(zs, xs, indexing="ij")  # rows over Z, columns over X
-    per_plane = []
-    planes = []
-    for k, y in enumerate(spec.planes_y_m):
-        per_plane.append(np.column_stack([xx.ravel(), np.full(xx.size, y), zz.ravel()]))
-        planes.append(np.full(xx.size, k))
-    points = np.concatenate(per_plane)
+    points = spec.target_points_m()  # the one numbering of the targets, which the config checks control ids against
+    per_plane = len(points) // len(spec.planes_y_m)
     return TestObject(
         points_m=points,
-        plane=np.concatenate(planes),
+        plane=np.repeat(np.arange(len(spec.planes_y_m)), per_plane),
         target_id=np.arange(len(points)),
         planes_y_m=np.asarray(spec.planes_y_m, dtype=float),
     )
