@@ -244,3 +244,96 @@ def test_rim_pixels_are_every_partly_covered_disc_pixel_and_take_the_edge_sample
     err_edged = disc_centroids_px(edged.image, uv, radius_px) - uv
     assert np.abs(err_edged).max() < 0.1 * np.abs(err_plain).max()
     assert np.abs(err_edged).max() < 0.002
+
+
+def _convergent_config():
+    """A 20 mm camera (c = 4166.67 px: not a whole number) turned by omega, phi and kappa, 10 m from a field of
+    75 mm discs, its station off the millimetre grid: nothing in the geometry is exact in float32."""
+    cfg = tiny_config(rotation_deg=(12.0, 12.0, 6.0), distance_m=10.409, c_mm=20.0, format_mm=(23.6, 15.6),
+                      station_xz=(0.9213, 3.5347), x=(0, 6, 1.5), z=(0, 3, 0.5))  # fmt: skip
+    data = cfg.model_dump(mode="json")
+    data["cameras"]["tiny"]["pixel_pitch_um"] = 4.8
+    data["test_object"]["target_diameter_m"] = 0.15
+    from pipeline.config import parse_config
+
+    return parse_config(data)
+
+
+def test_ray_directions_carry_no_fixed_error():
+    """The traced rays, rounded to float32, point where the exact camera says, on average to 5 standard errors
+    (< 1e-5 px) in every quarter of the frame. The same formula in float32 misses by ~5e-5 px (asserted too,
+    so the test can tell them apart)."""
+    from pipeline.imaging.render import tracer
+
+    cfg = _convergent_config()
+    renderer = Renderer(cfg)
+    if renderer.variant == "scalar_rgb":
+        pytest.skip("the float64 ray formula is the JIT tracer's")
+    mi = renderer.mi
+    exposure = case_exposures(cfg, cfg.cases[0])[0]
+    world_from_cam = WORLD_FROM_OBJECT @ np.asarray(exposure.cam_from_object, dtype=float).T
+    c_px = exposure.camera.c_px
+    assert c_px != round(c_px)
+    rng = np.random.default_rng(5)
+    xz = rng.uniform(-2400, 2400, (400_000, 2)) * [1.0, 0.66]
+    d = tracer.ray_directions(mi, world_from_cam, c_px, mi.Float64(xz[:, 0]), mi.Float64(xz[:, 1]))
+    d = np.column_stack([np.array(d.x), np.array(d.y), np.array(d.z)]).astype(float)
+
+    def image_error_px(directions):  # (n, 3) world directions -> (n, 2) film error in px
+        cam = directions @ world_from_cam  # cam = world_from_cam^T @ direction, per row
+        return np.column_stack([-c_px * cam[:, 0] / cam[:, 1], -c_px * cam[:, 2] / cam[:, 1]]) - xz
+
+    def worst_quarter_mean_se(err):
+        out = []
+        for sx in (-1, 1):
+            for sz in (-1, 1):
+                m = (np.sign(xz[:, 0]) == sx) & (np.sign(xz[:, 1]) == sz)
+                out.append(np.abs(err[m].mean(0)) / (err[m].std(0) / np.sqrt(m.sum())))
+        return np.max(out), [np.abs(err[(np.sign(xz[:, 0]) == sx) & (np.sign(xz[:, 1]) == sz)].mean(0)).max()
+                             for sx in (-1, 1) for sz in (-1, 1)]  # fmt: skip
+
+    err = image_error_px(d)
+    se_units, means = worst_quarter_mean_se(err)
+    print(f"per-sample RMS {np.sqrt((err**2).mean()):.2e} px; worst quarter mean {max(means):.2e} px ({se_units:.1f} SE)")
+    assert se_units < 5 and max(means) < 1e-5
+    r32 = world_from_cam.astype(np.float32)
+    xz32 = xz.astype(np.float32)
+    cam32 = np.column_stack([xz32[:, 0], np.full(len(xz), -np.float32(c_px), np.float32), xz32[:, 1]])
+    d32 = (cam32 @ r32.T).astype(float)
+    assert max(worst_quarter_mean_se(image_error_px(d32 / np.linalg.norm(d32, axis=1, keepdims=True)))[1]) > 2e-5
+
+
+def test_disc_polygons_are_centred_on_their_targets_in_float32():
+    """Each disc as rendered (its float32 polygon, read back from the aimed scene) has the target point as its
+    centroid to < 1e-5 px in the image and the circle's area to 1e-6, on a geometry where a float32 analytic
+    disk would be off by ~1e-4 px (measured here as well)."""
+    cfg = _convergent_config()
+    renderer = Renderer(cfg)
+    exposure = case_exposures(cfg, cfg.cases[0])[0]
+    _, params = renderer.aim(exposure)
+    scenes = renderer.scenes
+    from pipeline.imaging.render.scene import DISC_SIDES
+
+    v = np.array(params["discs.vertex_positions"], dtype=float).reshape(-1, DISC_SIDES + 1, 3)
+    centre_mm = scenes.world_mm(renderer.obj.points_m)
+    # fan triangles (centre, k, k + 1) in float64 from the float32 vertices: area-weighted centroid
+    a, b = v[:, 1:], np.roll(v[:, 1:], -1, axis=1)
+    c = v[:, :1]
+    area = 0.5 * np.linalg.norm(np.cross(a - c, b - c), axis=2)
+    centroid = ((c + a + b) / 3 * area[..., None]).sum(1) / area.sum(1)[:, None]
+    r_mm = renderer.layout.disc_radius_m * WORLD_MM_PER_M
+    np.testing.assert_allclose(area.sum(1), np.pi * r_mm**2, rtol=1e-6)
+    mm_per_px = np.linalg.norm(centre_mm, axis=1) / exposure.camera.c_px  # footprint of a pixel at the disc
+    off_px = np.linalg.norm((centroid - centre_mm)[:, [0, 2]], axis=1) / mm_per_px  # in the disc's plane
+    print(f"polygon centroid off by {off_px.max():.2e} px at worst")
+    assert off_px.max() < 1e-5
+    mi = renderer.mi
+    disk_off_px = []
+    for p, s in zip(centre_mm, mm_per_px):
+        m = np.eye(4)
+        m[:3, :3] = np.column_stack([[1.0, 0, 0], [0, 0, 1.0], [0, -1.0, 0]]) * r_mm
+        m[:3, 3] = p
+        inv = np.array(mi.ScalarTransform4f(m.tolist()).inverse().matrix, dtype=float)
+        effective = -np.linalg.solve(inv[:3, :3], inv[:3, 3])  # where Mitsuba's disk intersection centres it
+        disk_off_px.append(np.linalg.norm((effective - p)[[0, 2]]) / s)
+    assert max(disk_off_px) > 3e-5

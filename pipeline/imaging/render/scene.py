@@ -10,9 +10,9 @@ Frames, once (tested in tests/test_render_geometry.py):
   (columns), r_* the rows of cam_from_object.
 - Pixels: OpenCV, centres at integers. Mitsuba pixel i covers [i, i+1): opencv = mitsuba - 0.5.
 
-The 600 plates are three shapes plus one analytic disk per target: a black backing mesh, a marker mesh whose
-emitter radiance is one atlas texture (nearest filter, one texel per module: sharp module edges at any image
-scale), and white emitting disks (exact circles).
+The plates are three meshes: a black backing, the markers, whose emitter radiance is one atlas texture (nearest
+filter, one texel per module: sharp module edges at any image scale), and the white emitting discs, each a
+1024-sided polygon of the circle's area (DISC_SIDES says why not an analytic disk).
 """
 
 from __future__ import annotations
@@ -33,6 +33,12 @@ WORLD_MM_PER_M = 1000.0  # Mitsuba world units per object metre
 MITSUBA_TO_OPENCV_PX = -0.5  # add to a Mitsuba continuous pixel coordinate to get the OpenCV one
 # Clip planes in world units (mm): 1 cm to 10 km, far enough for any sweep (Mitsuba's default 1e4 would clip).
 NEAR_CLIP_MM, FAR_CLIP_MM = 10.0, 1.0e7
+# Sides of the polygon that renders each disc. Why a polygon: an analytic Mitsuba disk is placed by its float32
+# inverse transform, whose translation (the disc 10-15 m from the station, in radii) is rounded to 1e-5 radii;
+# that moved each disc's image by a fixed 0.00007 px RMS (up to 0.00017 px) on a convergent 20 mm frame, 0.2 of
+# the detector's bound. A polygon's vertices are rounded independently, so its centre is off by their rounding
+# over sqrt(sides). 1024 sides depart from the circle by 4.7e-6 of its radius: 0.001 px at a 200-px radius.
+DISC_SIDES = 1024
 
 
 def mitsuba_to_world(cam_from_object: np.ndarray) -> np.ndarray:
@@ -110,6 +116,20 @@ class Scenes:
         faces = np.concatenate([base + [0, 1, 2], base + [0, 2, 3]])
         return v_world, faces
 
+    def _disc_fans(self) -> tuple[np.ndarray, np.ndarray]:
+        """World vertices (N (1 + DISC_SIDES), 3) and faces (N DISC_SIDES, 3) of one triangle fan per target: a
+        regular polygon of the disc's area around the target point, front faces towards the stations (+Y)."""
+        n = DISC_SIDES
+        theta = 2 * math.pi * np.arange(n) / n
+        # circumradius of the regular n-gon whose area is the circle's: its centroid and area are the disc's
+        r_m = self.layout.disc_radius_m * math.sqrt(2 * math.pi / (n * math.sin(2 * math.pi / n)))
+        ab = np.vstack([[0.0, 0.0], r_m * np.column_stack([np.cos(theta), np.sin(theta)])])
+        v_world = world_mm_from_object_m(plate_points_m(self.obj.points_m, ab, 0.0).reshape(-1, 3))
+        k = np.arange(n)
+        fan = np.column_stack([np.zeros(n, dtype=int), 1 + k, 1 + (k + 1) % n])  # centre, rim k, rim k + 1
+        base = (n + 1) * np.arange(len(self.obj.points_m))[:, None, None]
+        return v_world, (base + fan[None]).reshape(-1, 3)
+
     def _build_shapes(self) -> dict:
         mi, lay, rad = self.mi, self.layout, self.description["radiance"]
         black = mi.load_dict({"type": "diffuse", "reflectance": {"type": "rgb", "value": float(rad["black"])}})
@@ -139,20 +159,13 @@ class Scenes:
         props["emitter"] = mi.load_dict({"type": "area", "radiance": texture})
         shapes["markers"] = self._mesh("markers", v, f, uv, props)
         self._vertices_mm["markers"] = v
-        # discs: analytic, radius exact, centred on the target point, normal towards the stations
-        disk_from_local = np.column_stack([[1.0, 0, 0], [0, 0, 1.0], [0, -1.0, 0]]) * (
-            lay.disc_radius_m * WORLD_MM_PER_M
-        )
-        self._disk_from_local = disk_from_local
-        self._disc_centres_mm = world_mm_from_object_m(self.obj.points_m)
-        for k, p in enumerate(self._disc_centres_mm):
-            m = np.eye(4)
-            m[:3, :3] = disk_from_local
-            m[:3, 3] = p
-            shapes[f"disc{k:04d}"] = {
-                "type": "disk", "to_world": mi.ScalarTransform4f(m.tolist()), "bsdf": black,
-                "emitter": {"type": "area", "radiance": {"type": "rgb", "value": white}},
-            }  # fmt: skip
+        # discs: fine polygons of the circle's area, centred on the target point, facing the stations
+        v, f = self._disc_fans()
+        props = mi.Properties()
+        props["bsdf"] = black
+        props["emitter"] = mi.load_dict({"type": "area", "radiance": {"type": "rgb", "value": white}})
+        shapes["discs"] = self._mesh("discs", v, f, None, props)
+        self._vertices_mm["discs"] = v
         return shapes
 
     def scene(self, camera: CameraModel):
@@ -201,16 +214,10 @@ class Scenes:
 
     def _place_shapes(self, params, origin_mm: np.ndarray) -> None:
         """Move every shape of a scene so that the world point origin_mm (3,) becomes the origin."""
-        for name in ("backing", "markers"):
+        for name in ("backing", "markers", "discs"):
             key = f"{name}.vertex_positions"
             v = self._vertices_mm[name] - origin_mm
             params[key] = type(params[key])(np.ascontiguousarray(v, dtype=np.float32).ravel())
-        for k, centre in enumerate(self._disc_centres_mm):
-            m = np.eye(4)
-            m[:3, :3] = self._disk_from_local
-            m[:3, 3] = centre - origin_mm
-            key = f"disc{k:04d}.to_world"
-            params[key] = type(params[key])(m.tolist())
 
     def crop(self, params, x0: int, y0: int, w: int, h: int) -> None:
         params["sensor.film.crop_offset"] = self.mi.ScalarPoint2u(x0, y0)

@@ -50,6 +50,28 @@ def _bit_reverse(v, bits: int):
     return v >> (32 - bits)
 
 
+def ray_directions(mi, world_from_cam: np.ndarray, c_px: float, x_px, z_px):
+    """Unit world directions (mi.Vector3f) of the pinhole rays through ideal film points (x_px, z_px): Dr.Jit
+    Float64 arrays of offsets from the principal point in pixels, z up; world_from_cam (3, 3), c_px the
+    principal distance in pixels. Direction = world_from_cam @ (x_px, -c_px, z_px), normalised.
+
+    Computed in float64 and only the unit vector rounded to float32. With float32 constants, c = 35 mm / 6 um =
+    5833.33 px rounded to float32 scaled a 24 MP frame by 2.8e-8 (0.00005 px at its edges, measured), and the
+    rounded entries of a convergent camera's rotation shifted its image by up to 0.00006 px: fixed errors of
+    0.15-0.3 of the detector's bound there. The rounding of an exactly computed direction differs from sample
+    to sample and averages out over a pixel's samples (tests/test_render_geometry.py)."""
+    import drjit as dr
+
+    r = np.asarray(world_from_cam, dtype=float).tolist()  # Python floats: exact float64 literals
+    c = float(c_px)
+    d = dr.normalize(mi.Vector3d(
+        r[0][0] * x_px - r[0][1] * c + r[0][2] * z_px,
+        r[1][0] * x_px - r[1][1] * c + r[1][2] * z_px,
+        r[2][0] * x_px - r[2][1] * c + r[2][2] * z_px,
+    ))  # fmt: skip
+    return mi.Vector3f(mi.Float(d.x), mi.Float(d.y), mi.Float(d.z))
+
+
 def trace_pixels(mi, scene, camera: CameraModel, world_from_cam: np.ndarray, pixel_index: np.ndarray, seed: int,
                  spp: int, sampler: str) -> np.ndarray:  # fmt: skip
     """(n,) float32 box-filtered radiance of the pixels with flat indices `pixel_index` (n,) uint32
@@ -68,20 +90,15 @@ def trace_pixels(mi, scene, camera: CameraModel, world_from_cam: np.ndarray, pix
     import drjit as dr
 
     bits = spp.bit_length() - 1
-    u32, i32, f32 = mi.UInt32, mi.Int32, mi.Float
+    u32, i32, f64 = mi.UInt32, mi.Int32, mi.Float64
     dist = camera.has_distortion
     pitch = camera.pixel_pitch_mm
     to_unit = 1.0 / 16777216.0  # 24 random bits -> [0, 1)
-    # Rays are made here, not by the perspective sensor: Mitsuba's float32 camera transform shrank the
-    # image by 1.2e-7 (measured: 0.0007 px at 5700 px from the centre of a P-31 frame, the largest
-    # systematic error left in the renders). In pixel units the pinhole ray through a sample is
-    # (x_px, -c_px, z_px) in the camera frame, with c_px a whole number for these cameras and
-    # x_px = (column - a0) + (sample offset - a1) summed from an exact integer and a small fraction.
-    c_px = float(camera.c_px)
+    # Rays are made here (ray_directions), not by Mitsuba's float32 perspective sensor, which shrank the image
+    # by 1.2e-7 (0.0007 px at 5700 px from the centre of a P-31 frame). Sample positions are float64.
     a0 = math.floor(camera.cx_px + 0.5)
     b0 = math.floor(camera.cy_px + 0.5)
     a1, b1 = camera.cx_px + 0.5 - a0, camera.cy_px + 0.5 - b0
-    rot = world_from_cam
     origin = mi.Point3f(0.0, 0.0, 0.0)  # the station: aim() put the world origin there
     out = np.zeros(len(pixel_index), dtype=np.float64)
     per_launch = max(1, CHUNK_SAMPLES // spp)
@@ -98,26 +115,22 @@ def trace_pixels(mi, scene, camera: CameraModel, world_from_cam: np.ndarray, pix
         row = p // camera.width_px
         h1 = _pcg(key + j)
         h2 = _pcg(h1 ^ u32(0x1B56C4E9))
-        jx, jy = f32(h1 >> 8) * to_unit, f32(h2 >> 8) * to_unit
+        # 24-bit integers times 2^-24: exact in float64
+        jx, jy = f64(h1 >> 8) * to_unit, f64(h2 >> 8) * to_unit
         if sampler == "net":
             scr_x = _pcg(key ^ u32(0x68E31DA4)) & (spp - 1)
             scr_y = _pcg(key ^ u32(0xB5297A4D)) & (spp - 1)
-            sx = (f32(scr_x ^ j) + jx) / spp
-            sy = (f32(scr_y ^ _bit_reverse(j, bits)) + jy) / spp
+            sx = (f64(scr_x ^ j) + jx) / spp
+            sy = (f64(scr_y ^ _bit_reverse(j, bits)) + jy) / spp
         else:  # independent
             sx, sy = jx, jy
         # the sample's offset from the principal point in pixels, image (distorted) coordinates, z up
-        x_px = f32(i32(col) - a0) + (sx - a1)
-        z_px = f32(b0 - i32(row)) + (b1 - sy)
+        x_px = f64(i32(col) - a0) + (sx - a1)
+        z_px = f64(b0 - i32(row)) + (b1 - sy)
         if dist:
             x_mm, z_mm = undistort_film_mm(x_px * pitch, z_px * pitch, camera)
             x_px, z_px = x_mm / pitch, z_mm / pitch
-        d = mi.Vector3f(
-            rot[0, 0] * x_px - rot[0, 1] * c_px + rot[0, 2] * z_px,
-            rot[1, 0] * x_px - rot[1, 1] * c_px + rot[1, 2] * z_px,
-            rot[2, 0] * x_px - rot[2, 1] * c_px + rot[2, 2] * z_px,
-        )
-        ray = mi.Ray3f(origin, dr.normalize(d))
+        ray = mi.Ray3f(origin, ray_directions(mi, world_from_cam, camera.c_px, x_px, z_px))
         # What the path integrator with max_depth 1 computes, without its unused machinery: the
         # radiance of the first surface hit (only emitters are bright; nothing is lit).
         si = scene.ray_intersect(ray)
