@@ -425,7 +425,7 @@ def _merged(base: dict, over: dict) -> dict:
     return out
 
 
-def _read_yaml(path: Path, chain: tuple[Path, ...] = ()) -> dict:
+def read_config_yaml(path: Path, chain: tuple[Path, ...] = ()) -> dict:
     """The YAML mapping of a config file, with `base: OTHER.yaml` (relative to the file) read first and this
     file's keys merged over it, so that a variant of a config states only what differs."""
     if not path.is_file():
@@ -441,10 +441,10 @@ def _read_yaml(path: Path, chain: tuple[Path, ...] = ()) -> dict:
     base = data.pop("base")
     if not isinstance(base, str):
         raise ConfigError(f"{path}: base: expected the path of another config file, found {base!r}")
-    return _merged(_read_yaml(path.parent / base, chain + (path.resolve(),)), data)
+    return _merged(read_config_yaml(path.parent / base, chain + (path.resolve(),)), data)
 
 
 def load_config(path: str | Path) -> Config:
     """Read and validate a YAML config file (with its `base:` config, if it names one)."""
     path = Path(path)
-    return parse_config(_read_yaml(path), source=str(path))
+    return parse_config(read_config_yaml(path), source=str(path))

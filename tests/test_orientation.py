@@ -19,7 +19,7 @@ from pipeline.adjustment.relative import relative_orientation
 from pipeline.camera.exposure import Exposure
 from pipeline.camera.frames import cam_from_object
 from pipeline.camera.model import CameraModel
-from pipeline.compare.orientation import evaluate_orientation
+from pipeline.compare.orientation import comparator_orientation, draw_control_seed, evaluate_orientation
 from pipeline.compare.statistics import effective_dof, quadratic_form_dof
 from pipeline.config_orientation import ControlConfig, OrientationConfig
 from pipeline.errors import AdjustmentError
@@ -138,6 +138,41 @@ def test_check_points_agree_with_the_rigorous_prediction_over_seeded_realisation
     chk = [r for r in rows if r["role"] == "check"]
     m_plan = np.array([r["hallert_plan_mm"] for r in chk])
     assert s.hallert_plan.predicted_mm == pytest.approx(np.sqrt(np.mean(m_plan**2)), rel=1e-9)
+
+
+def test_comparator_check_points_pool_independent_draws_and_stay_calibrated():
+    """comparator_orientation over 6 experiments of 8 draws each (fresh film and control noise per draw): the
+    pooled ratio^2 averages to 1 within 4 standard errors, the pooled dof is the sum of the draws' (the draws
+    are independent), Hallert's pooled prediction dof follow the Satterthwaite sum, and draw 0's control is the
+    image mode's (the configured seed)."""
+    rng = np.random.default_rng(21)
+    cov = _film_cov(rng)
+    orientation = _photos(seed=4)
+    assert draw_control_seed(4, 0) == 4 and len({draw_control_seed(4, k) for k in range(8)}) == 8
+    k_draws, ratio2, nu = 8, [], []
+    for _ in range(6):
+        c = comparator_orientation(IDS, [_noisy(rng, cov) for _ in range(k_draws)], [cov] * k_draws, CAM, CAM,
+                                   POINTS, len(POINTS), orientation, 0.5)  # fmt: skip
+        assert c.repetitions == k_draws
+        for q in (c.rigorous_plan, c.rigorous_height):
+            ratio2.append(q.ratio**2)
+            nu.append(q.nu)
+    ratio2, nu = np.array(ratio2).reshape(-1, 2), np.array(nu).reshape(-1, 2)
+    se = np.sqrt(np.mean(2.0 / nu, axis=0) / len(ratio2))
+    assert np.all(np.abs(ratio2.mean(axis=0) - 1.0) < 4 * se), (ratio2.mean(axis=0), se)
+    # one draw alone: its dof; pooled over draws of (nearly) the same geometry, about k times as many
+    rows, one = evaluate_orientation(IDS, _noisy(rng, cov), cov, CAM, CAM, POINTS, len(POINTS), orientation)
+    assert np.median(nu[:, 0]) == pytest.approx(k_draws * one.rigorous_plan.nu, rel=0.15)
+    assert np.median(nu[:, 1]) == pytest.approx(k_draws * one.rigorous_height.nu, rel=0.15)
+    # Hallert: a pooled mu over 8 draws rests on 8 times the redundancy, so its prediction's dof grow too
+    assert c.hallert_plan.nu_sigma == pytest.approx(k_draws * one.hallert_plan.nu_sigma, rel=0.3)
+    # a single-draw comparator is evaluate_orientation's judgement of the same film and control
+    film = _noisy(rng, cov)
+    _, single = evaluate_orientation(IDS, film, cov, CAM, CAM, POINTS, len(POINTS), orientation)
+    c1 = comparator_orientation(IDS, [film], [cov], CAM, CAM, POINTS, len(POINTS), orientation, 0.5)
+    for a, b in ((c1.rigorous_plan, single.rigorous_plan), (c1.hallert_height, single.hallert_height)):
+        assert a.ratio == pytest.approx(b.ratio, rel=1e-12) and a.nu == pytest.approx(b.nu, rel=1e-12)
+    assert c1.rigorous_p_joint == pytest.approx(single.rigorous_p_joint, rel=1e-9)
 
 
 def test_quadratic_form_dof_is_effective_dof_for_independent_errors_and_smaller_for_shared_ones():

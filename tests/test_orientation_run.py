@@ -87,8 +87,23 @@ def test_a_pair_oriented_from_its_photos_is_judged_at_its_check_points(oriented_
     # (measured 1.25: the detector's sigma is ~20 % optimistic here, as the image mode's precision check says too)
     assert 0.5 < float(r["orientation_relative_sigma0"]) < 2.0
     assert float(r["mu_plan_mm"]) > 0 and float(r["mu_height_mm"]) > 0
+    # comparator mode: the pair oriented from each of the 3 comparator draws; the comparator's sigma (5 um by
+    # default) is ~1000 times the detector's, so its check-point errors are far larger, and pooled over the
+    # draws (nu about 3 times one draw's)
+    assert int(r["comparator_check_repetitions"]) == 3
+    for q in ("plan", "height"):
+        ratio = float(r[f"comparator_check_ratio_rigorous_{q}"])
+        lo, hi = (
+            float(r[f"comparator_check_ratio_rigorous_{q}_lo"]),
+            float(r[f"comparator_check_ratio_rigorous_{q}_hi"]),
+        )
+        assert lo <= ratio <= hi, (q, lo, ratio, hi)
+        assert float(r[f"comparator_check_measured_{q}_mm"]) > 20 * float(r[f"check_measured_{q}_mm"]), q
+        assert float(r[f"comparator_check_ratio_rigorous_{q}_nu"]) > 1.5 * float(r[f"check_ratio_rigorous_{q}_nu"]), q
+    assert r["comparator_check_verdict"] == "consistent"
     md = (out / "report.md").read_text()
     assert "## Orientation from the photographs" in md and "| conv | 8 / " in md
+    assert "| conv | 3 × 5 |" in md
     assert (out / "figures" / "orientation_case_conv.png").read_bytes()[:4] == b"\x89PNG"
     # the other case failed in the orient stage with the reason, and only it
     assert rows["blind"]["status"] == "failed"

@@ -294,7 +294,9 @@ def test_ray_directions_carry_no_fixed_error():
 
     err = image_error_px(d)
     se_units, means = worst_quarter_mean_se(err)
-    print(f"per-sample RMS {np.sqrt((err**2).mean()):.2e} px; worst quarter mean {max(means):.2e} px ({se_units:.1f} SE)")
+    print(
+        f"per-sample RMS {np.sqrt((err**2).mean()):.2e} px; worst quarter mean {max(means):.2e} px ({se_units:.1f} SE)"
+    )
     assert se_units < 5 and max(means) < 1e-5
     r32 = world_from_cam.astype(np.float32)
     xz32 = xz.astype(np.float32)

@@ -18,6 +18,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.linalg import block_diag
 
 from ..accuracy.hallert import (
     HEIGHT_AXIS,
@@ -96,34 +97,59 @@ class OrientationSummary:
     hallert_height: CheckStatistic
     rigorous_p_joint: float
     rigorous_verdict: str
+    comparator: ComparatorCheck | None = None
 
     @classmethod
     def from_dict(cls, data: dict) -> OrientationSummary:
         """The inverse of dataclasses.asdict (orientation.json back to a summary)."""
-        stats = {k: CheckStatistic(**data[k]) for k in ("rigorous_plan", "rigorous_height", "hallert_plan",
-                                                        "hallert_height")}  # fmt: skip
-        return cls(**{**data, **stats, "control_ids": tuple(data["control_ids"])})
+        stats = {k: CheckStatistic(**data[k]) for k in _STATISTICS}
+        comparator = data.get("comparator")
+        if comparator is not None:
+            comparator = ComparatorCheck(**{**comparator, **{k: CheckStatistic(**comparator[k]) for k in _STATISTICS}})
+        return cls(**{**data, **stats, "control_ids": tuple(data["control_ids"]), "comparator": comparator})
 
 
-def _statistic(measured_m: float, cov_m2: np.ndarray, nu_sigma: float | None = None) -> CheckStatistic:
-    """measured RMS against the prediction with joint covariance cov_m2 of the errors it pools."""
-    measured_m = float(measured_m)
-    predicted = float(np.sqrt(np.trace(cov_m2) / len(cov_m2)))
-    nu = quadratic_form_dof(cov_m2)
-    v = judge(np.array([measured_m]), np.array([predicted]), np.array([nu]), nu_sigma=nu_sigma)
-    return CheckStatistic(measured_mm=measured_m * 1e3, predicted_mm=predicted * 1e3, ratio=float(v.ratio[0]),
-                          lo=float(v.lo[0]), hi=float(v.hi[0]), p=float(v.p_value[0]), nu=nu,
+_STATISTICS = ("rigorous_plan", "rigorous_height", "hallert_plan", "hallert_height")
+
+
+@dataclass(frozen=True)
+class ComparatorCheck:
+    """The check points in comparator mode: the pair oriented again from each of `repetitions` draws of the
+    detected film coordinates plus N(0, sigma_um) (the draws the known-orientation comparator uses), each with
+    its own draw of the control's survey noise, so that the draws are independent repetitions of the whole
+    experiment; the statistics pool their sums of squares (ratio, interval and p as in OrientationSummary, nu
+    summed over the draws)."""
+
+    repetitions: int
+    sigma_um: float
+    rigorous_plan: CheckStatistic
+    rigorous_height: CheckStatistic
+    hallert_plan: CheckStatistic
+    hallert_height: CheckStatistic
+    rigorous_p_joint: float
+    rigorous_verdict: str
+
+
+def _statistic(
+    errors_m: list[np.ndarray], covs_m2: list[np.ndarray], estimated: list[tuple[float, int]] | None = None
+) -> CheckStatistic:
+    """The RMS of the errors of one or more independent draws (errors_m: (n_k,) per draw) against predictions
+    with joint covariances covs_m2 (n_k, n_k). Their sum of squares has mean sum tr C_k and Satterthwaite dof
+    (sum tr C_k)^2 / sum tr(C_k^2). estimated: per draw, (the share of tr C_k that rests on an estimated variance,
+    its redundancy) -- Hallert's mu^2 tr Q with 2n - 4 or n - 3 -- whose dof are (sum tr C_k)^2 / sum(share^2 /
+    redundancy) (Satterthwaite; the interval is then F); None: a known prediction."""
+    e, c = np.concatenate(errors_m), block_diag(*covs_m2)
+    measured, total = _rms(e), float(np.trace(c))
+    predicted = float(np.sqrt(total / len(e)))
+    nu = quadratic_form_dof(c)
+    nu_sigma = None
+    if estimated is not None:
+        shares = sum(share**2 / red for share, red in estimated)
+        nu_sigma = float(total**2 / shares) if shares > 0 else None
+    v = judge(np.array([measured]), np.array([predicted]), np.array([nu]), nu_sigma=nu_sigma)
+    return CheckStatistic(measured_mm=measured * 1e3, predicted_mm=predicted * 1e3, ratio=float(v.ratio[0]),
+                          lo=float(v.lo[0]), hi=float(v.hi[0]), p=float(v.p_value[0]), nu=float(nu),
                           nu_sigma=nu_sigma)  # fmt: skip
-
-
-def _hallert_statistic(measured_m: float, weight_coefficients, mu_m: float, pointing_m, redundancy: int):
-    """Against Hallert's joint model mu^2 Q + i^2 I: his mu estimated with `redundancy` dof carries the share
-    mu^2 tr Q of the predicted mean square, so the prediction's dof are redundancy (total / that share)^2
-    (Satterthwaite; i is computed, not estimated)."""
-    cov = mu_m**2 * weight_coefficients + np.diag(np.asarray(pointing_m) ** 2)
-    estimated = mu_m**2 * np.trace(weight_coefficients)
-    nu_sigma = float(redundancy * (np.trace(cov) / estimated) ** 2) if estimated > 0 else None
-    return _statistic(measured_m, cov, nu_sigma)
 
 
 def _rms(a: np.ndarray) -> float:
@@ -151,6 +177,166 @@ def _check_not_planar(points_m: np.ndarray, what: str) -> None:
             )
 
 
+@dataclass(frozen=True)
+class _Draw:
+    """One orientation of the pair and its check points' errors with their predictions.
+
+    points_m, err_m, hallert_err_m: (N, 3) oriented coordinates and their errors (7-parameter similarity; after
+    Hallert's plan and height adjustments); sigma_m: (N, 3) rigorous standard errors; m_plan_m, m_height_m,
+    i_plan_m, i_height_m: (N,) Hallert's m and pointing errors; rigorous: per quantity (plan, height), the check
+    points' errors (n,) and their joint covariance (n, n); c_check: the joint covariance of both (plan rows
+    first); hallert: per quantity, errors, Hallert's joint model mu^2 Q + i^2 I, and (mu^2 tr Q, redundancy)."""
+
+    rel_sigma0: float
+    rel_redundancy: int
+    scale_m: float
+    sim_sigma0: float
+    sim_redundancy: int
+    points_m: np.ndarray
+    err_m: np.ndarray
+    hallert_err_m: np.ndarray
+    sigma_m: np.ndarray
+    m_plan_m: np.ndarray
+    m_height_m: np.ndarray
+    i_plan_m: np.ndarray
+    i_height_m: np.ndarray
+    mu_plan_m: float
+    mu_height_m: float
+    plan_redundancy: int
+    height_redundancy: int
+    rigorous: tuple[tuple[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]]
+    c_check: np.ndarray
+    hallert: tuple[tuple[np.ndarray, np.ndarray, tuple[float, int]], tuple[np.ndarray, np.ndarray, tuple[float, int]]]
+
+
+def _orient(film, cov_film, camera1, camera2, truth, ctrl, control_m, sigma_c) -> _Draw:
+    """Relative, absolute and Hallert's orientation of one set of film coordinates film (N, 2, 2) with
+    covariances cov_film (N, 2, 2, 2), judged against truth (N, 3) at the targets not in ctrl (N,) bool, on
+    control_m (n, 3) given with noise sigma_c (m)."""
+    chk = ~ctrl
+    rel = relative_orientation(film[:, 0], film[:, 1], camera1, camera2, cov_mm2=cov_film,
+                               base_length_m=BASE_LENGTH_MODEL)  # fmt: skip
+    ab = absolute_orientation(rel, np.flatnonzero(ctrl), control_m, sigma_c)
+    points = ab.points_m
+    err = points - truth
+
+    # Hallert's separate adjustments of the absolutely oriented model, on the same (noisy) control
+    plan = fit_plan(control_m[:, PLAN_AXES], points[ctrl][:, PLAN_AXES])
+    height = fit_height(control_m[:, PLAN_AXES], points[ctrl][:, HEIGHT_AXIS], control_m[:, HEIGHT_AXIS])
+    xz = plan.apply(points[:, PLAN_AXES])
+    hallert_points = np.column_stack([xz[:, 0], height.apply(xz, points[:, HEIGHT_AXIS]), xz[:, 1]])
+    hallert_err = hallert_points - truth
+    own = ab.own_cov_m2
+    i_plan = np.sqrt((own[:, 0, 0] + own[:, 2, 2]) / 2)
+    i_height = np.sqrt(own[:, 1, 1])
+
+    # the check points' errors: rigorous joint covariance, plan coordinates and heights
+    k = np.flatnonzero(chk)
+    plan_rows = (3 * k[:, None] + np.array(PLAN_AXES)).ravel()
+    height_rows = 3 * k + HEIGHT_AXIS
+    rows_all = np.concatenate([plan_rows, height_rows])
+    c_check = ab.cov_m2[np.ix_(rows_all, rows_all)]
+    n_plan = len(plan_rows)
+    mu_plan, mu_height = float(plan.mu_m), float(height.mu_m)
+    q_plan = plan_joint_weight_coefficients(control_m[:, PLAN_AXES], xz[chk])
+    q_height = height_joint_weight_coefficients(control_m[:, PLAN_AXES], xz[chk])
+    hal_plan = mu_plan**2 * q_plan + np.diag(np.repeat(i_plan[chk], 2) ** 2)
+    hal_height = mu_height**2 * q_height + np.diag(i_height[chk] ** 2)
+    return _Draw(
+        rel_sigma0=rel.sigma0, rel_redundancy=rel.redundancy, scale_m=ab.object_from_model.scale,
+        sim_sigma0=ab.object_from_model.sigma0, sim_redundancy=ab.object_from_model.redundancy,
+        points_m=points, err_m=err, hallert_err_m=hallert_err, sigma_m=ab.sigma_m,
+        m_plan_m=plan.mean_error_m(xz, i_plan), m_height_m=height.mean_error_m(xz, i_height),
+        i_plan_m=i_plan, i_height_m=i_height, mu_plan_m=mu_plan, mu_height_m=mu_height,
+        plan_redundancy=plan.redundancy, height_redundancy=height.redundancy,
+        rigorous=((err[chk][:, PLAN_AXES].ravel(), c_check[:n_plan, :n_plan]),
+                  (err[chk][:, HEIGHT_AXIS], c_check[n_plan:, n_plan:])),
+        c_check=c_check,
+        hallert=((hallert_err[chk][:, PLAN_AXES].ravel(), hal_plan,
+                  (mu_plan**2 * float(np.trace(q_plan)), plan.redundancy)),
+                 (hallert_err[chk][:, HEIGHT_AXIS], hal_height,
+                  (mu_height**2 * float(np.trace(q_height)), height.redundancy))),
+    )  # fmt: skip
+
+
+def _judged(draws: list[_Draw]):
+    """(rigorous plan, rigorous height, Hallert plan, Hallert height, rigorous joint p, verdict) pooled over
+    independent draws."""
+    rig = [_statistic([d.rigorous[q][0] for d in draws], [d.rigorous[q][1] for d in draws]) for q in range(2)]
+    hal = [_statistic([d.hallert[q][0] for d in draws], [d.hallert[q][1] for d in draws],
+                      [d.hallert[q][2] for d in draws]) for q in range(2)]  # fmt: skip
+    # the plan and height sums of squares share the orientation's error: their correlation over all draws
+    offsets = np.cumsum([0] + [len(d.c_check) for d in draws])
+    n_plan = [len(d.rigorous[0][0]) for d in draws]
+    groups = [np.concatenate([np.arange(o, o + n) for o, n in zip(offsets, n_plan)]),
+              np.concatenate([np.arange(o + n, o2) for o, n, o2 in zip(offsets, n_plan, offsets[1:])])]  # fmt: skip
+    corr = quadratic_form_correlation(block_diag(*[d.c_check for d in draws]), groups)
+    measured = np.array([s.measured_mm for s in rig]) * 1e-3
+    joint = judge(measured, np.array([s.predicted_mm * 1e-3 for s in rig]), np.array([s.nu for s in rig]),
+                  corr_ss=corr)  # fmt: skip
+    return rig[0], rig[1], hal[0], hal[1], joint.p_joint, _verdict(joint.ratio, joint.joint_lo, joint.joint_hi)
+
+
+def _control(orientation: OrientationConfig, ids, truth, n_targets: int, what: str, seed: int):
+    """(ctrl (N,) bool, control_m (n, 3)): the control among the measured targets, given with noise of `seed`."""
+    chosen = control_ids(orientation.control, ids, truth)
+    ctrl = check_control_measured(chosen, ids, truth, what)
+    sigma_c = orientation.control_sigma_mm * 1e-3
+    return ctrl, truth[ctrl] + control_noise_m(n_targets, sigma_c, seed)[ids[ctrl]]
+
+
+def _checked_inputs(ids, true_points_m, film_cov_mm2, what: str):
+    ids = np.asarray(ids, dtype=int)
+    truth = np.asarray(true_points_m, dtype=float)
+    cov_film = np.asarray(film_cov_mm2, dtype=float)
+    if not np.all(np.isfinite(cov_film)):
+        raise AdjustmentError(
+            f"{what}: expected the detector's film covariances (sigma_x_um, sigma_z_um, rho_xz in detections.csv) "
+            "for the relative orientation's weights, found NaN; fix: detect the images again with this version"
+        )
+    _check_not_planar(truth, what)
+    return ids, truth, cov_film
+
+
+def draw_control_seed(seed: int, draw: int) -> int:
+    """The control-noise seed of comparator draw `draw`: the configured seed for draw 0 (the image mode's
+    control), a child of it for the others."""
+    if draw == 0:
+        return int(seed)
+    return int(np.random.SeedSequence(int(seed), spawn_key=(draw,)).generate_state(1)[0])
+
+
+def comparator_orientation(
+    ids,
+    film_draws_mm,
+    film_cov_draws_mm2,
+    camera1: CameraModel,
+    camera2: CameraModel,
+    true_points_m,
+    n_targets: int,
+    orientation: OrientationConfig,
+    sigma_um: float,
+    what: str = "orientation",
+) -> ComparatorCheck:
+    """The pair oriented from each comparator draw and judged at the check points, pooled (ComparatorCheck).
+
+    film_draws_mm: K arrays (N, 2, 2) of film coordinates (the detected ones plus the comparator's noise);
+    film_cov_draws_mm2: K arrays (N, 2, 2, 2), their covariances (the detector's plus sigma^2 I); the rest as in
+    evaluate_orientation. Draw k's control carries the noise of draw_control_seed(control_noise_seed, k)."""
+    ids, truth, _ = _checked_inputs(ids, true_points_m, film_cov_draws_mm2[0], what)
+    sigma_c = orientation.control_sigma_mm * 1e-3
+    draws = []
+    for k, (film, cov) in enumerate(zip(film_draws_mm, film_cov_draws_mm2)):
+        ctrl, control_m = _control(orientation, ids, truth, n_targets, what,
+                                   draw_control_seed(orientation.control_noise_seed, k))  # fmt: skip
+        draws.append(_orient(np.asarray(film, dtype=float), np.asarray(cov, dtype=float), camera1, camera2, truth,
+                             ctrl, control_m, sigma_c))  # fmt: skip
+    rig_plan, rig_height, hal_plan, hal_height, p_joint, verdict = _judged(draws)
+    return ComparatorCheck(repetitions=len(draws), sigma_um=float(sigma_um), rigorous_plan=rig_plan,
+                           rigorous_height=rig_height, hallert_plan=hal_plan, hallert_height=hal_height,
+                           rigorous_p_joint=p_joint, rigorous_verdict=verdict)  # fmt: skip
+
+
 def evaluate_orientation(
     ids,
     film_mm,
@@ -171,84 +357,36 @@ def evaluate_orientation(
     what: the case, for messages. Returns the check_points.csv rows (one per measured target, control and check)
     and the summary.
     """
-    ids = np.asarray(ids, dtype=int)
-    truth = np.asarray(true_points_m, dtype=float)
-    cov_film = np.asarray(film_cov_mm2, dtype=float)
-    if not np.all(np.isfinite(cov_film)):
-        raise AdjustmentError(
-            f"{what}: expected the detector's film covariances (sigma_x_um, sigma_z_um, rho_xz in detections.csv) "
-            "for the relative orientation's weights, found NaN; fix: detect the images again with this version"
-        )
-    _check_not_planar(truth, what)
-    chosen = control_ids(orientation.control, ids, truth)
-    ctrl = check_control_measured(chosen, ids, truth, what)
+    ids, truth, cov_film = _checked_inputs(ids, true_points_m, film_cov_mm2, what)
+    ctrl, control_m = _control(orientation, ids, truth, n_targets, what, orientation.control_noise_seed)
     chk = ~ctrl
-    sigma_c = orientation.control_sigma_mm * 1e-3
-    control_m = truth[ctrl] + control_noise_m(n_targets, sigma_c, orientation.control_noise_seed)[ids[ctrl]]
-
-    film = np.asarray(film_mm, dtype=float)
-    rel = relative_orientation(film[:, 0], film[:, 1], camera1, camera2, cov_mm2=cov_film,
-                               base_length_m=BASE_LENGTH_MODEL)  # fmt: skip
-    ab = absolute_orientation(rel, np.flatnonzero(ctrl), control_m, sigma_c)
-    points = ab.points_m
-    err = points - truth
-
-    # Hallert's separate adjustments of the absolutely oriented model, on the same (noisy) control
-    plan = fit_plan(control_m[:, PLAN_AXES], points[ctrl][:, PLAN_AXES])
-    height = fit_height(control_m[:, PLAN_AXES], points[ctrl][:, HEIGHT_AXIS], control_m[:, HEIGHT_AXIS])
-    xz = plan.apply(points[:, PLAN_AXES])
-    hallert_points = np.column_stack([xz[:, 0], height.apply(xz, points[:, HEIGHT_AXIS]), xz[:, 1]])
-    hallert_err = hallert_points - truth
-    own = ab.own_cov_m2
-    i_plan = np.sqrt((own[:, 0, 0] + own[:, 2, 2]) / 2)
-    i_height = np.sqrt(own[:, 1, 1])
-    m_plan = plan.mean_error_m(xz, i_plan)
-    m_height = height.mean_error_m(xz, i_height)
-
-    # the check points' errors: rigorous joint covariance, plan coordinates and heights
-    k = np.flatnonzero(chk)
-    plan_rows = (3 * k[:, None] + np.array(PLAN_AXES)).ravel()
-    height_rows = 3 * k + HEIGHT_AXIS
-    rows_all = np.concatenate([plan_rows, height_rows])
-    c_check = ab.cov_m2[np.ix_(rows_all, rows_all)]
-    n_plan = len(plan_rows)
-    measured = np.array([_rms(err[chk][:, PLAN_AXES]), _rms(err[chk][:, HEIGHT_AXIS])])
-    rig = [_statistic(measured[0], c_check[:n_plan, :n_plan]), _statistic(measured[1], c_check[n_plan:, n_plan:])]
-    corr = quadratic_form_correlation(c_check, [np.arange(n_plan), np.arange(n_plan, len(rows_all))])
-    joint = judge(measured, np.array([s.predicted_mm * 1e-3 for s in rig]), np.array([s.nu for s in rig]),
-                  corr_ss=corr)  # fmt: skip
-    mu_plan, mu_height = float(plan.mu_m), float(height.mu_m)
-    hal = [
-        _hallert_statistic(_rms(hallert_err[chk][:, PLAN_AXES]),
-                           plan_joint_weight_coefficients(control_m[:, PLAN_AXES], xz[chk]), mu_plan,
-                           np.repeat(i_plan[chk], 2), plan.redundancy),
-        _hallert_statistic(_rms(hallert_err[chk][:, HEIGHT_AXIS]),
-                           height_joint_weight_coefficients(control_m[:, PLAN_AXES], xz[chk]), mu_height,
-                           i_height[chk], height.redundancy),
-    ]  # fmt: skip
+    d = _orient(np.asarray(film_mm, dtype=float), cov_film, camera1, camera2, truth, ctrl, control_m,
+                orientation.control_sigma_mm * 1e-3)  # fmt: skip
+    rig_plan, rig_height, hal_plan, hal_height, p_joint, verdict = _judged([d])
     summary = OrientationSummary(
         control_ids=tuple(int(t) for t in ids[ctrl]),
         n_control=int(ctrl.sum()),
         n_check=int(chk.sum()),
-        relative_sigma0=rel.sigma0,
-        relative_redundancy=rel.redundancy,
-        scale_m=ab.object_from_model.scale,
-        similarity_sigma0=ab.object_from_model.sigma0,
-        similarity_redundancy=ab.object_from_model.redundancy,
-        mu_plan_mm=mu_plan * 1e3,
-        mu_height_mm=mu_height * 1e3,
-        plan_redundancy=plan.redundancy,
-        height_redundancy=height.redundancy,
-        pointing_plan_mm=_rms(i_plan[chk]) * 1e3,
-        pointing_height_mm=_rms(i_height[chk]) * 1e3,
-        rigorous_plan=rig[0],
-        rigorous_height=rig[1],
-        hallert_plan=hal[0],
-        hallert_height=hal[1],
-        rigorous_p_joint=joint.p_joint,
-        rigorous_verdict=_verdict(joint.ratio, joint.joint_lo, joint.joint_hi),
+        relative_sigma0=d.rel_sigma0,
+        relative_redundancy=d.rel_redundancy,
+        scale_m=d.scale_m,
+        similarity_sigma0=d.sim_sigma0,
+        similarity_redundancy=d.sim_redundancy,
+        mu_plan_mm=d.mu_plan_m * 1e3,
+        mu_height_mm=d.mu_height_m * 1e3,
+        plan_redundancy=d.plan_redundancy,
+        height_redundancy=d.height_redundancy,
+        pointing_plan_mm=_rms(d.i_plan_m[chk]) * 1e3,
+        pointing_height_mm=_rms(d.i_height_m[chk]) * 1e3,
+        rigorous_plan=rig_plan,
+        rigorous_height=rig_height,
+        hallert_plan=hal_plan,
+        hallert_height=hal_height,
+        rigorous_p_joint=p_joint,
+        rigorous_verdict=verdict,
     )
-    sigma = ab.sigma_m
+    err, hallert_err, sigma = d.err_m, d.hallert_err_m, d.sigma_m
+    m_plan, m_height, i_plan, i_height = d.m_plan_m, d.m_height_m, d.i_plan_m, d.i_height_m
     given = {int(t): g for t, g in zip(ids[ctrl], control_m)}
     rows = []
     for j, t in enumerate(ids):

@@ -41,6 +41,19 @@ def orientation_columns(s: OrientationSummary) -> dict[str, object]:
         row.update(_statistic_columns(f"check_ratio_hallert_{q}", hal))
     row["check_p_joint"] = s.rigorous_p_joint
     row["check_verdict"] = s.rigorous_verdict
+    c = s.comparator
+    if c is not None:
+        row["comparator_check_repetitions"] = c.repetitions
+        for q in ("plan", "height"):
+            rig, hal = getattr(c, f"rigorous_{q}"), getattr(c, f"hallert_{q}")
+            row[f"comparator_check_measured_{q}_mm"] = rig.measured_mm
+            row[f"comparator_check_rigorous_{q}_mm"] = rig.predicted_mm
+            row.update(_statistic_columns(f"comparator_check_ratio_rigorous_{q}", rig))
+            row[f"comparator_check_hallert_measured_{q}_mm"] = hal.measured_mm
+            row[f"comparator_check_hallert_{q}_mm"] = hal.predicted_mm
+            row.update(_statistic_columns(f"comparator_check_ratio_hallert_{q}", hal))
+        row["comparator_check_p_joint"] = c.rigorous_p_joint
+        row["comparator_check_verdict"] = c.rigorous_verdict
     return row
 
 
@@ -103,6 +116,26 @@ def orientation_markdown(outcomes) -> list[str]:
             f"{_g(s.pointing_height_mm)} | {_pair(p, h, 'measured_mm')} | {_pair(p, h, 'predicted_mm')} | "
             f"{_pair(p, h, 'ratio')} | {_interval(p, h)} | {inside} |"
         )
+    comparators = [o for o in rows if o.orientation.summary.comparator is not None]
+    if comparators:
+        out += [
+            "",
+            "Comparator mode: the pair oriented again from each comparator draw (the detected film coordinates plus "
+            "N(0, comparator σ), the draws of the known-orientation comparator), each with its own draw of the "
+            "control's noise; the draws' sums of squares pooled, ν summed.",
+            "",
+            "| case | draws × σ (µm) | measured plan / height (mm) | measured / rigorous | 95 % interval | "
+            "measured / Hallert | 95 % interval | verdict (rigorous) |",
+            "|---|---|---|---|---|---|---|---|",
+        ]  # fmt: skip
+        for o in comparators:
+            c = o.orientation.summary.comparator
+            p, h, hp, hh = c.rigorous_plan, c.rigorous_height, c.hallert_plan, c.hallert_height
+            out.append(
+                f"| {o.name} | {c.repetitions} × {c.sigma_um:g} | {_pair(p, h, 'measured_mm')} | "
+                f"{_pair(p, h, 'ratio')} | {_interval(p, h)} | {_pair(hp, hh, 'ratio')} | {_interval(hp, hh)} | "
+                f"{c.rigorous_verdict} |"
+            )
     out.append("")
     return out
 

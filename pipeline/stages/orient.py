@@ -1,9 +1,11 @@
 """Orient stage: a case with `orientation: photos` oriented from its own photographs -- relative orientation of
 the pair from the first repetition's image-mode detections, absolute orientation by the 7-parameter similarity to
 the (noisy) control, Hallert's separate plan and height adjustments -- and judged at the check points
-(compare/orientation.py). Thin: I/O and calls. Writes cases/<case>/check_points.csv and orientation.json; the run
-stamps stages/orient.json with the key of its inputs (the detections, the orientation block, the test object,
-the camera and the code), and a re-run with the same key reads the files back instead of orienting again.
+(compare/orientation.py), in image mode and, oriented again from each comparator draw, in comparator mode.
+Thin: I/O and calls. Writes cases/<case>/check_points.csv and orientation.json; the run stamps
+stages/orient.json with the key of its inputs (the detections, the orientation block, the test object, the
+camera, the comparator's sigma, draws and seed, and the code), and a re-run with the same key reads the files
+back instead of orienting again.
 """
 
 from __future__ import annotations
@@ -21,7 +23,8 @@ import numpy as np
 
 from .. import runfolder
 from ..camera.exposure import case_exposures
-from ..compare.orientation import OrientationSummary, evaluate_orientation
+from ..compare.modes import comparator_observations
+from ..compare.orientation import OrientationSummary, comparator_orientation, evaluate_orientation
 from ..config import Config
 from ..errors import PipelineError
 from ..imaging.render import cache
@@ -30,6 +33,7 @@ from .observations import observations, read_table
 
 # the code whose change can change check_points.csv or orientation.json
 ORIENT_SOURCES = ("adjustment/*.py", "accuracy/hallert.py", "compare/orientation.py", "compare/statistics.py",
+                  "compare/modes.py",
                   "testfield/control.py", "config_orientation.py", "camera/*.py", "stages/orient.py",
                   "stages/observations.py")  # fmt: skip
 _TEXT_COLUMNS = ("role",)
@@ -68,6 +72,7 @@ def input_key(config: Config, ci: int, folder: Path) -> str:
         "test_object": config.test_object.model_dump(mode="json"),
         "camera": config.camera(case.camera).model_dump(mode="json"),
         "coverage_mm": case.coverage_mm,
+        "comparator": [config.compare.comparator_sigma_um, config.compare.comparator_repetitions, config.compare.seed],
         "code": cache.code_hash(ORIENT_SOURCES),
     }
     return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()
@@ -113,8 +118,19 @@ def orient_case(config: Config, ci: int, folder: Path, obj, overwrite: bool = Fa
     case = config.cases[ci]
     ids, film, cov = observations([read_table(t) for t in tables])
     e1, e2 = case_exposures(config, case)
+    what = f"case {case.name}"
     rows, summary = evaluate_orientation(ids, film, cov, e1.camera, e2.camera, obj.points_m[ids],
-                                         len(obj.points_m), case.orientation, f"case {case.name}")  # fmt: skip
+                                         len(obj.points_m), case.orientation, what)  # fmt: skip
+    # comparator mode: the known-orientation comparator's draws (compare stage), each oriented again
+    cc = config.compare
+    sigma_mm = cc.comparator_sigma_um * 1e-3
+    draws = comparator_observations((ids, film, cov), sigma_mm, cc.comparator_repetitions,
+                                    np.random.SeedSequence(cc.seed, spawn_key=(ci,)))  # fmt: skip
+    cov_draw = cov + sigma_mm**2 * np.eye(2)
+    comparator = comparator_orientation(ids, [f for _, f in draws], [cov_draw] * len(draws), e1.camera, e2.camera,
+                                        obj.points_m[ids], len(obj.points_m), case.orientation,
+                                        cc.comparator_sigma_um, what)  # fmt: skip
+    summary = dataclasses.replace(summary, comparator=comparator)
     runfolder.write_csv(files[0], rows)
     runfolder.write_text(files[1], json.dumps(dataclasses.asdict(summary), indent=1) + "\n")
     return read_oriented(folder), {"key": key, "reused": False}
