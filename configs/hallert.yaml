@@ -18,7 +18,9 @@ simulation:
   seed: 1949
 compare:
   comparator_sigma_um: 0.5
-  comparator_repetitions: 10
+  # 50 draws: one draw's check points are worth only nu 2-13 (they share the orientation's error), so 50 resolve a
+  # 10 % error in a prediction (95 % interval +-4-8 %); each draw is one more orientation, ~0.1 s
+  comparator_repetitions: 50
   image_repetitions: 1  # the orientation uses the first realisation only
   seed: 29
 test_object:

@@ -18,7 +18,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.linalg import block_diag
 
 from ..accuracy.hallert import (
     HEIGHT_AXIS,
@@ -138,10 +137,10 @@ def _statistic(
     (sum tr C_k)^2 / sum tr(C_k^2). estimated: per draw, (the share of tr C_k that rests on an estimated variance,
     its redundancy) -- Hallert's mu^2 tr Q with 2n - 4 or n - 3 -- whose dof are (sum tr C_k)^2 / sum(share^2 /
     redundancy) (Satterthwaite; the interval is then F); None: a known prediction."""
-    e, c = np.concatenate(errors_m), block_diag(*covs_m2)
-    measured, total = _rms(e), float(np.trace(c))
+    e = np.concatenate(errors_m)
+    measured, total = _rms(e), sum(float(np.trace(c)) for c in covs_m2)
     predicted = float(np.sqrt(total / len(e)))
-    nu = quadratic_form_dof(c)
+    nu = quadratic_form_dof(list(covs_m2))
     nu_sigma = None
     if estimated is not None:
         shares = sum(share**2 / red for share, red in estimated)
@@ -266,11 +265,8 @@ def _judged(draws: list[_Draw]):
     hal = [_statistic([d.hallert[q][0] for d in draws], [d.hallert[q][1] for d in draws],
                       [d.hallert[q][2] for d in draws]) for q in range(2)]  # fmt: skip
     # the plan and height sums of squares share the orientation's error: their correlation over all draws
-    offsets = np.cumsum([0] + [len(d.c_check) for d in draws])
-    n_plan = [len(d.rigorous[0][0]) for d in draws]
-    groups = [np.concatenate([np.arange(o, o + n) for o, n in zip(offsets, n_plan)]),
-              np.concatenate([np.arange(o + n, o2) for o, n, o2 in zip(offsets, n_plan, offsets[1:])])]  # fmt: skip
-    corr = quadratic_form_correlation(block_diag(*[d.c_check for d in draws]), groups)
+    groups = [[np.arange(len(d.rigorous[0][0])), np.arange(len(d.rigorous[0][0]), len(d.c_check))] for d in draws]
+    corr = quadratic_form_correlation([d.c_check for d in draws], groups)
     measured = np.array([s.measured_mm for s in rig]) * 1e-3
     joint = judge(measured, np.array([s.predicted_mm * 1e-3 for s in rig]), np.array([s.nu for s in rig]),
                   corr_ss=corr)  # fmt: skip

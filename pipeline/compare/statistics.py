@@ -34,20 +34,23 @@ def effective_dof(per_point_var: np.ndarray, repetitions: int = 1) -> np.ndarray
     return repetitions * v.sum(axis=0) ** 2 / (v**2).sum(axis=0)
 
 
-def quadratic_form_dof(cov: np.ndarray) -> float:
+def quadratic_form_dof(cov: np.ndarray | list[np.ndarray]) -> float:
     """Satterthwaite degrees of freedom (tr C)^2 / tr(C^2) of a sum of squares of jointly normal errors with
     covariance C (n, n): its mean tr C and variance 2 tr(C^2) are those of tr C chi2_nu / nu. For uncorrelated
     errors (C diagonal) it is effective_dof; errors that share a component (check points after one similarity)
-    are worth fewer."""
-    c = np.asarray(cov, dtype=float)
-    return float(np.trace(c) ** 2 / np.sum(c * c.T))
+    are worth fewer. A list of covariances C_k (n_k, n_k) is independent blocks (repetitions) pooled into one sum:
+    (sum tr C_k)^2 / sum tr(C_k^2), without building the block-diagonal matrix."""
+    blocks = [np.asarray(c, dtype=float) for c in (cov if isinstance(cov, list) else [cov])]
+    return float(sum(np.trace(c) for c in blocks) ** 2 / sum(np.sum(c * c.T) for c in blocks))
 
 
-def quadratic_form_correlation(cov: np.ndarray, groups: list[np.ndarray]) -> np.ndarray:
+def quadratic_form_correlation(cov: np.ndarray | list[np.ndarray], groups: list) -> np.ndarray:
     """(g, g) correlation of the sums of squares over the index groups of jointly normal errors with covariance
-    cov (n, n): Cov(S_a, S_b) = 2 ||C_ab||_F^2 (sum_of_squares_correlation for correlated points)."""
-    c = np.asarray(cov, dtype=float)
-    m = np.array([[np.sum(c[np.ix_(a, b)] ** 2) for b in groups] for a in groups])
+    cov (n, n): Cov(S_a, S_b) = 2 ||C_ab||_F^2 (sum_of_squares_correlation for correlated points). A list of
+    independent blocks C_k pools their sums (the groups then a list per block of the g index arrays)."""
+    blocks = [np.asarray(c, dtype=float) for c in (cov if isinstance(cov, list) else [cov])]
+    per_block = groups if isinstance(cov, list) else [groups]
+    m = sum(np.array([[np.sum(c[np.ix_(a, b)] ** 2) for b in g] for a in g]) for c, g in zip(blocks, per_block))
     d = np.sqrt(np.diag(m))
     return m / np.outer(d, d)
 
