@@ -180,8 +180,8 @@ def _check_not_planar(points_m: np.ndarray, what: str) -> None:
 class _Draw:
     """One orientation of the pair and its check points' errors with their predictions.
 
-    points_m, err_m, hallert_err_m: (N, 3) oriented coordinates and their errors (7-parameter similarity; after
-    Hallert's plan and height adjustments); sigma_m: (N, 3) rigorous standard errors; m_plan_m, m_height_m,
+    err_m, hallert_err_m: (N, 3) errors of the oriented coordinates (7-parameter similarity; after Hallert's plan
+    and height adjustments); sigma_m: (N, 3) rigorous standard errors; m_plan_m, m_height_m,
     i_plan_m, i_height_m: (N,) Hallert's m and pointing errors; rigorous: per quantity (plan, height), the check
     points' errors (n,) and their joint covariance (n, n); c_check: the joint covariance of both (plan rows
     first); hallert: per quantity, errors, Hallert's joint model mu^2 Q + i^2 I, and (mu^2 tr Q, redundancy)."""
@@ -191,7 +191,6 @@ class _Draw:
     scale_m: float
     sim_sigma0: float
     sim_redundancy: int
-    points_m: np.ndarray
     err_m: np.ndarray
     hallert_err_m: np.ndarray
     sigma_m: np.ndarray
@@ -244,7 +243,7 @@ def _orient(film, cov_film, camera1, camera2, truth, ctrl, control_m, sigma_c) -
     return _Draw(
         rel_sigma0=rel.sigma0, rel_redundancy=rel.redundancy, scale_m=ab.object_from_model.scale,
         sim_sigma0=ab.object_from_model.sigma0, sim_redundancy=ab.object_from_model.redundancy,
-        points_m=points, err_m=err, hallert_err_m=hallert_err, sigma_m=ab.sigma_m,
+        err_m=err, hallert_err_m=hallert_err, sigma_m=ab.sigma_m,
         m_plan_m=plan.mean_error_m(xz, i_plan), m_height_m=height.mean_error_m(xz, i_height),
         i_plan_m=i_plan, i_height_m=i_height, mu_plan_m=mu_plan, mu_height_m=mu_height,
         plan_redundancy=plan.redundancy, height_redundancy=height.redundancy,

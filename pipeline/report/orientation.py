@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..accuracy.hallert import height_mean_error_m, plan_mean_error_m
-from ..compare.orientation import CheckStatistic, OrientationSummary
+from ..compare.orientation import CheckStatistic, ComparatorCheck, OrientationSummary
 from . import figures
 
 _GRID = 60  # contour grid points per axis
@@ -15,6 +15,23 @@ _PAD = 0.05  # the contour map reaches this fraction of the measured extent beyo
 
 def _statistic_columns(prefix: str, s: CheckStatistic) -> dict[str, object]:
     return {f"{prefix}": s.ratio, f"{prefix}_lo": s.lo, f"{prefix}_hi": s.hi, f"{prefix}_p": s.p, f"{prefix}_nu": s.nu}
+
+
+def _check_columns(prefix: str, s: OrientationSummary | ComparatorCheck) -> dict[str, object]:
+    """The check-point columns of one mode (prefix `check` for image mode, `comparator_check`): measured and
+    predicted RMS, ratio with interval against the rigorous prediction and Hallert's, and the joint verdict."""
+    row: dict[str, object] = {}
+    for q in ("plan", "height"):
+        rig, hal = getattr(s, f"rigorous_{q}"), getattr(s, f"hallert_{q}")
+        row[f"{prefix}_measured_{q}_mm"] = rig.measured_mm
+        row[f"{prefix}_rigorous_{q}_mm"] = rig.predicted_mm
+        row.update(_statistic_columns(f"{prefix}_ratio_rigorous_{q}", rig))
+        row[f"{prefix}_hallert_measured_{q}_mm"] = hal.measured_mm
+        row[f"{prefix}_hallert_{q}_mm"] = hal.predicted_mm
+        row.update(_statistic_columns(f"{prefix}_ratio_hallert_{q}", hal))
+    row[f"{prefix}_p_joint"] = s.rigorous_p_joint
+    row[f"{prefix}_verdict"] = s.rigorous_verdict
+    return row
 
 
 def orientation_columns(s: OrientationSummary) -> dict[str, object]:
@@ -31,29 +48,10 @@ def orientation_columns(s: OrientationSummary) -> dict[str, object]:
         "pointing_plan_mm": s.pointing_plan_mm,
         "pointing_height_mm": s.pointing_height_mm,
     }
-    for q in ("plan", "height"):
-        rig, hal = getattr(s, f"rigorous_{q}"), getattr(s, f"hallert_{q}")
-        row[f"check_measured_{q}_mm"] = rig.measured_mm
-        row[f"check_rigorous_{q}_mm"] = rig.predicted_mm
-        row.update(_statistic_columns(f"check_ratio_rigorous_{q}", rig))
-        row[f"check_hallert_measured_{q}_mm"] = hal.measured_mm
-        row[f"check_hallert_{q}_mm"] = hal.predicted_mm
-        row.update(_statistic_columns(f"check_ratio_hallert_{q}", hal))
-    row["check_p_joint"] = s.rigorous_p_joint
-    row["check_verdict"] = s.rigorous_verdict
-    c = s.comparator
-    if c is not None:
-        row["comparator_check_repetitions"] = c.repetitions
-        for q in ("plan", "height"):
-            rig, hal = getattr(c, f"rigorous_{q}"), getattr(c, f"hallert_{q}")
-            row[f"comparator_check_measured_{q}_mm"] = rig.measured_mm
-            row[f"comparator_check_rigorous_{q}_mm"] = rig.predicted_mm
-            row.update(_statistic_columns(f"comparator_check_ratio_rigorous_{q}", rig))
-            row[f"comparator_check_hallert_measured_{q}_mm"] = hal.measured_mm
-            row[f"comparator_check_hallert_{q}_mm"] = hal.predicted_mm
-            row.update(_statistic_columns(f"comparator_check_ratio_hallert_{q}", hal))
-        row["comparator_check_p_joint"] = c.rigorous_p_joint
-        row["comparator_check_verdict"] = c.rigorous_verdict
+    row.update(_check_columns("check", s))
+    if s.comparator is not None:
+        row["comparator_check_repetitions"] = s.comparator.repetitions
+        row.update(_check_columns("comparator_check", s.comparator))
     return row
 
 
