@@ -27,6 +27,14 @@ fi
 if [ ! -x .venv/bin/python ]; then
     "$PY" -m venv .venv
 fi
-.venv/bin/python -m pip install --quiet --upgrade pip
-.venv/bin/python -m pip install --quiet -e '.[test]'
+# uv installs the same requirements ~15x faster than pip (4 s against 60 s for mitsuba, opencv, scipy, dask, ...
+# from a warm cache); pip remains the fallback wherever uv cannot be installed or cannot reach an index.
+if .venv/bin/python -m pip install --quiet "uv>=0.5" 2>/dev/null \
+    && .venv/bin/python -m uv pip install --quiet --python .venv/bin/python -e '.[test]'; then
+    :
+else
+    echo "set-up: uv unavailable, installing with pip"
+    .venv/bin/python -m pip install --quiet --upgrade pip
+    .venv/bin/python -m pip install --quiet -e '.[test]'
+fi
 echo "set-up done: .venv ($(.venv/bin/python --version))"

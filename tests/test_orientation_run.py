@@ -2,7 +2,6 @@
 and judged at the check points (check_points.csv, comparison.csv columns, report section, figure); a case whose
 control the photos did not measure fails alone; a re-run reads the stage's files back."""
 
-import csv
 import json
 from pathlib import Path
 
@@ -12,6 +11,8 @@ import pytest
 from pipeline.config import parse_config
 from pipeline.errors import PipelineError
 from pipeline.stages import orient, run
+
+from .run_helpers import read_rows
 
 # configs/convergent.yaml's phi15 pair at a coarser pitch over a 5 x 4 x 2 test object, ROI renders, one image-mode
 # realisation: ~40 s on two shared cores. The control sigma is of the order of the model's own errors
@@ -43,11 +44,6 @@ FIRST_COLUMNS = ["target_id", "role", "X_m", "Y_m", "Z_m", "error_X_mm", "error_
                  "hallert_plan_mm", "hallert_height_mm", "sigma_X_mm", "sigma_Y_mm", "sigma_Z_mm"]  # fmt: skip
 
 
-def _rows(path: Path) -> list[dict[str, str]]:
-    with open(path, newline="") as fh:
-        return list(csv.DictReader(fh))
-
-
 @pytest.fixture(scope="module")
 def oriented_run(tmp_path_factory) -> Path:
     return run.main(parse_config(TINY_ORIENT), tmp_path_factory.mktemp("orient") / "run", show_progress=False)
@@ -56,10 +52,10 @@ def oriented_run(tmp_path_factory) -> Path:
 @pytest.mark.slow
 def test_a_pair_oriented_from_its_photos_is_judged_at_its_check_points(oriented_run):
     out = oriented_run
-    rows = {r["case"]: r for r in _rows(out / "comparison.csv")}
+    rows = {r["case"]: r for r in read_rows(out / "comparison.csv")}
     r = rows["conv"]
     assert r["status"] == "ok", r["error"]
-    points = _rows(out / "cases" / "conv" / "check_points.csv")
+    points = read_rows(out / "cases" / "conv" / "check_points.csv")
     assert list(points[0])[:13] == FIRST_COLUMNS
     check = [p for p in points if p["role"] == "check"]
     control = [p for p in points if p["role"] == "control"]

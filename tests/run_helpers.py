@@ -1,0 +1,18 @@
+"""Shared pieces of the end-to-end run tests: reading the run's CSV files and the `pipeline run` command line."""
+
+from __future__ import annotations
+
+import csv
+import sys
+from pathlib import Path
+
+
+def read_rows(path: Path) -> list[dict[str, str]]:
+    """The rows of a CSV file written by the pipeline, as dicts of strings."""
+    with open(path, newline="") as fh:
+        return list(csv.DictReader(fh))
+
+
+def run_command(config: Path, out: Path, *extra: str) -> list[str]:
+    """argv of `python -m pipeline run CONFIG --out OUT --quiet [extra]` with this interpreter."""
+    return [sys.executable, "-m", "pipeline", "run", str(config), "--out", str(out), "--quiet", *extra]

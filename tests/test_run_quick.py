@@ -1,0 +1,162 @@
+"""The closed loop on configs/quick.yaml, `python -m pipeline run` end to end: resumed after a kill, the
+detector's precision per exposure, both noise modes, and the HTML report in a real browser."""
+
+import math
+import os
+import shutil
+import signal
+import subprocess
+import time
+
+import numpy as np
+import pytest
+
+from pipeline.config import load_config
+from pipeline.detect.bound import crlb_of
+
+from .conftest import REPO
+from .run_helpers import read_rows, run_command
+
+QUICK = REPO / "configs" / "quick.yaml"
+
+
+@pytest.fixture(scope="module")
+def quick_run(tmp_path_factory):
+    """The quick config, killed once after its first case rendered, then resumed to the end."""
+    out = tmp_path_factory.mktemp("quick") / "run"
+    proc = subprocess.Popen(run_command(QUICK, out), cwd=REPO, start_new_session=True,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)  # fmt: skip
+    stamp = out / "cases" / "7" / "stages" / "render.json"
+    deadline = time.time() + 600
+    while not stamp.is_file() and proc.poll() is None and time.time() < deadline:
+        time.sleep(0.2)
+    assert stamp.is_file(), proc.stderr.read().decode() if proc.poll() is not None else "no render stamp in time"
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait()
+    renders = {p: p.stat().st_mtime_ns for p in (out / "cases" / "7").glob("station*/image.exr")}
+    assert len(renders) == 2
+    assert not (out / "comparison.csv").exists()
+    done = subprocess.run(run_command(QUICK, out), cwd=REPO, capture_output=True, text=True, timeout=900)
+    assert done.returncode == 0, done.stderr
+    return out, renders
+
+
+@pytest.mark.slow
+def test_resume_after_a_killed_run_keeps_the_finished_renders(quick_run):
+    out, renders = quick_run
+    for path, mtime in renders.items():
+        assert path.stat().st_mtime_ns == mtime, f"{path} was rendered again"
+    assert not list(out.rglob("*.tmp*")), "a killed write left a temporary file"
+
+
+@pytest.mark.slow
+def test_quick_run_end_to_end(quick_run):
+    out, _ = quick_run
+    rows = {r["case"]: r for r in read_rows(out / "comparison.csv")}
+    assert set(rows) == {"7", "17"} and all(r["status"] == "ok" for r in rows.values())
+    for name, r in rows.items():
+        truth = read_rows(out / "cases" / name / "station1" / "truth.csv")
+        visible = {int(t["target_id"]) for t in truth if t["visible"] == "1"}
+        det_rows = read_rows(out / "cases" / name / "station1" / "detections.csv")
+        dets = {int(d["target_id"]) for d in det_rows}
+        assert len(visible & dets) >= 0.99 * len(visible), name
+        # no false or misidentified detection: each one lies within 0.5 px of the true centre of its id
+        where = {int(t["target_id"]): (float(t["u_px"]), float(t["v_px"])) for t in truth}
+        for d in det_rows:
+            u, v = where[int(d["target_id"])]
+            assert np.hypot(float(d["u_px"]) - u, float(d["v_px"]) - v) < 0.5, (name, d["target_id"])
+        # the detector at 30 um pitch: about 0.02 px = 0.6 um against truth; the paper assumes 5 um
+        assert float(r["sigma_image_truth_um"]) < 1.5
+        # comparator mode: the paper's simulation through real images agrees with the rigorous prediction
+        assert r["comparator_verdict"] == "consistent", r["comparator_verdict"]
+        for a in "XYZ":
+            ratio = float(r[f"comparator_ratio_covariance_{a}"])
+            assert float(r[f"comparator_ratio_lo_{a}"]) <= ratio <= float(r[f"comparator_ratio_hi_{a}"])
+            # measured through images vs the paper's own simulation for the same points: within 3.5 standard
+            # errors, the measured RMS's (from its 95 % interval) and the simulation's own combined (0.1-0.28 for
+            # the 70 / 21 points of these cases and 10 repetitions; measured 0.88-1.03)
+            se_measured = (float(r[f"comparator_ratio_hi_{a}"]) - float(r[f"comparator_ratio_lo_{a}"])) / (2 * 1.96)
+            se_simulation = float(r[f"simulation_se_{a}_mm"]) / float(r[f"simulation_{a}_mm"])
+            tolerance = 3.5 * math.hypot(se_measured, se_simulation)
+            assert float(r[f"comparator_ratio_simulation_{a}"]) == pytest.approx(1.0, abs=tolerance), (name, a)
+            assert np.isfinite(float(r[f"measured_{a}_mm"]))
+        assert int(r["comparator_repetitions"]) == 10
+        # image mode: the config's two realisations and their shared share of the noise (realisation 1 was once a
+        # copy of realisation 0, same seed key: rho = 1). Each traces its rim pixels anew, so they share only the
+        # detector's deterministic residue: rho ~0. At rho = 0 the one-way ANOVA estimate from K = 2 repetitions of
+        # n points has a standard error of 1 / sqrt(n - 1) (0.12 and 0.22 for the 70 / 21 points of these cases;
+        # measured 0.11 and 0.00): within 3 of them
+        assert int(r["repetitions"]) == 2
+        n_points = int(r["n_measured"])
+        assert float(r["repetition_correlation"]) <= 3 / math.sqrt(n_points - 1), (name, n_points)
+        # each p-value and its interval come from the same distribution: p >= 0.05 exactly when the ratio lies
+        # inside the 95 % interval (the comparator verdict above is "consistent", so all its p-values are >= 0.05)
+        for prefix in ("", "comparator_"):
+            for a in "XYZ":
+                ratio = float(r[f"{prefix}ratio_covariance_{a}"])
+                inside = float(r[f"{prefix}ratio_lo_{a}"]) <= ratio <= float(r[f"{prefix}ratio_hi_{a}"])
+                assert (float(r[f"{prefix}p_{a}"]) >= 0.05) == inside, (name, prefix, a)
+    rep0 = (out / "cases" / "7" / "station1" / "detections.csv").read_text()
+    assert rep0 != (out / "cases" / "7" / "station1" / "detections_rep1.csv").read_text()
+    # the detector's precision per exposure, from the run's own detections (no second detection)
+    summary = read_rows(out / "detect_summary.csv")
+    assert len(summary) == 4 and all(s["error"] == "" for s in summary)
+    bound_of = crlb_of(load_config(QUICK))  # (2, 2) bound of a disc of a given image ellipse in these images
+    num = den = 0.0
+    for s in summary:
+        assert s["n_found"] == s["n_visible"] and s["n_misidentified"] == "0" and s["n_false"] == "0"
+        n, ratio, crlb = int(s["n_found"]), float(s["rms_over_crlb"]), float(s["crlb_px"])
+        # the image's bound is the RMS of its targets' bounds, which shrink as the disc grows: it lies between
+        # the bounds of its largest and its smallest detected disc (2 %: a disc's bound moves with its sub-pixel
+        # phase and shape by up to 1.5 %)
+        radii = [float(d["radius_px"]) for d in read_rows(out / "cases" / s["case"] / s["exposure"] / "detections.csv")]
+        per_axis = [math.sqrt(np.trace(bound_of(np.zeros(2), r * np.eye(2))) / 2) for r in (max(radii), min(radii))]
+        assert per_axis[0] * 0.98 <= crlb <= per_axis[1] * 1.02, (s["case"], s["exposure"])
+        # one image's RMS over 2n coordinates has a relative standard error of 1 / sqrt(4n) (11 % for the
+        # 19 targets of case 17 station 1): each image within 3 of them of the 1.5 done-when line ...
+        assert ratio <= 1.5 * (1 + 3 / math.sqrt(4 * n))
+        num, den = num + n * (ratio * crlb) ** 2, den + n * crlb**2
+    # ... and all 209 targets together (SE 3.5 %) within 1.5 x the bound (measured 1.27)
+    assert math.sqrt(num / den) <= 1.5
+    assert "RMS / CRLB" in (out / "detect_report.md").read_text()
+    points = read_rows(out / "cases" / "7" / "points.csv")
+    assert len(points) == int(rows["7"]["n_measured"]) and {"error_X_mm", "plane"} <= set(points[0])
+    md = (out / "report.md").read_text()
+    assert "## Verdicts" in md and "comparator mode" in md and "![" in md
+    # the agreement line counts the cases whose three image-mode ratios are within 1 +- 0.15, as in the CSV
+    inside = sum(all(abs(float(r[f"ratio_covariance_{a}"]) - 1) <= 0.15 for a in "XYZ") for r in rows.values())
+    image_section = md.split("### image mode", 1)[1]
+    assert f"within [0.85, 1.15] on all three axes: {inside} of 2 cases" in image_section
+    for fig in ("ratio_comparator.png", "ratio_image.png", "image_residuals.png"):
+        assert (out / "figures" / fig).read_bytes()[:4] == b"\x89PNG"
+
+
+def _chromium() -> str | None:
+    return shutil.which("chromium") or shutil.which("chromium-browser")
+
+
+@pytest.mark.slow
+def test_html_report_opens_in_headless_chromium(quick_run, tmp_path):
+    browser = _chromium()
+    if browser is None:
+        if os.environ.get("CI"):
+            pytest.fail("chromium is missing on CI: scripts/setup.sh installs Debian's chromium package")
+        pytest.skip("chromium not installed (scripts/setup.sh installs it as root)")
+    out, _ = quick_run
+    page = (out / "report.html").resolve().as_uri()
+    flags = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+             "--disable-background-networking", "--disable-component-update", "--disable-sync",
+             f"--user-data-dir={tmp_path / 'profile'}"]  # fmt: skip
+    dom = subprocess.run([browser, *flags, "--dump-dom", page], capture_output=True, text=True, timeout=120)
+    assert dom.returncode == 0, dom.stderr[-2000:]
+    assert "Measured against predicted accuracy: quick" in dom.stdout
+    assert dom.stdout.count("<img") >= 4 and "data:image/png;base64," in dom.stdout
+    shot = tmp_path / "shot.png"
+    subprocess.run([browser, *flags, "--window-size=1400,2400", f"--screenshot={shot}", page],
+                   capture_output=True, timeout=120, check=True)  # fmt: skip
+    import cv2
+
+    img = cv2.imread(str(shot), cv2.IMREAD_GRAYSCALE)
+    assert img is not None and img.shape == (2400, 1400)
+    # a rendered page: mostly white background with dark text, tables and figures on it
+    assert 0.5 < (img > 200).mean() < 0.995 and (img < 100).mean() > 0.002
