@@ -29,8 +29,10 @@ if [ ! -x .venv/bin/python ]; then
 fi
 # uv installs the same requirements ~15x faster than pip (4 s against 60 s for mitsuba, opencv, scipy, dask, ...
 # from a warm cache); pip remains the fallback wherever uv cannot be installed or cannot reach an index.
+# --compile-bytecode as pip does: where PYTHONDONTWRITEBYTECODE is set, nothing would cache the bytecode, and every
+# process (each test's subprocess, each worker) would compile its imports anew: 10 s instead of 4 s to start.
 if .venv/bin/python -m pip install --quiet "uv>=0.5" 2>/dev/null \
-    && .venv/bin/python -m uv pip install --quiet --python .venv/bin/python -e '.[test]'; then
+    && .venv/bin/python -m uv pip install --quiet --compile-bytecode --python .venv/bin/python -e '.[test]'; then
     :
 else
     echo "set-up: uv unavailable, installing with pip"
