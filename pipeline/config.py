@@ -11,6 +11,7 @@ Y the depth axis with the stations at Y0 > 0, Z up); film coordinates in millime
 from __future__ import annotations
 
 import math
+import re
 from pathlib import Path
 from typing import Any, Literal
 
@@ -23,6 +24,14 @@ from .config_orientation import OrientationConfig, check_control
 from .errors import ConfigError
 
 AXES = ("X", "Y", "Z")
+# A case name is one folder name (cases/<name>): no separators, no "." or "..", not hidden, not too long.
+CASE_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,63}")
+
+
+def _safe_name(name: str) -> str:
+    """`name` with every character a case name may not hold replaced by "-" (for the error's suggestion)."""
+    safe = re.sub(r"[^A-Za-z0-9._-]+", "-", name).strip("-._")[:64]
+    return safe or "case1"
 
 
 class _Model(BaseModel):
@@ -257,6 +266,17 @@ class CaseConfig(_Model):
     @classmethod
     def _name_as_text(cls, v: Any) -> Any:
         return str(v) if isinstance(v, int) else v
+
+    @field_validator("name")
+    @classmethod
+    def _name_is_a_folder_name(cls, v: str) -> str:
+        # the case's folder is cases/<name>: a name with "/" or "..", or an absolute one, would write elsewhere
+        if not CASE_NAME.fullmatch(v):
+            raise ValueError(
+                "expected a case name of 1-64 letters, digits, '.', '_' or '-', starting with a letter or digit "
+                f"(it names the case's folder, cases/<name>); fix: rename the case, e.g. {_safe_name(v)!r}"
+            )
+        return v
 
     @field_validator("stations", mode="before")
     @classmethod

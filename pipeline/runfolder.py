@@ -54,6 +54,8 @@ ROI_WINDOWS_CSV = "roi_windows.csv"
 DETECTIONS_CSV = "detections.csv"
 REJECTIONS_CSV = "rejections.csv"
 PRECISION_JSON = "precision.json"
+# Written into every run folder this tool creates: --overwrite deletes a folder only when it holds this file.
+RUN_MARKER = ".pipeline-run"
 
 
 def realisation_detections_csv(k: int) -> str:
@@ -77,17 +79,32 @@ def default_run_dir(stem: str) -> Path:
 
 
 def prepare(path: str | Path, overwrite: bool = False, reuse: bool = False) -> Path:
-    """Create the run folder `path`. An existing non-empty folder is refused unless `overwrite` (so no earlier
-    run is replaced silently) or `reuse` (a stage that adds to a run folder, the render cache)."""
+    """Create the run folder `path` and mark it as this tool's (RUN_MARKER). An existing non-empty folder is
+    refused unless `overwrite` (so no earlier run is replaced silently) or `reuse` (a stage that adds to a run
+    folder, the render cache); `overwrite` also needs the folder to be a run folder (check_removable)."""
     path = Path(path)
     if path.exists() and not path.is_dir():
         raise RunFolderError(f"{path}: expected a folder for the run, found a file; fix: choose another --out")
-    if path.is_dir() and any(path.iterdir()) and not (overwrite or reuse):
-        raise RunFolderError(
-            f"{path}: the folder already holds a run; fix: choose another --out, or pass --overwrite to replace it"
-        )
+    if path.is_dir() and any(path.iterdir()):
+        if not (overwrite or reuse):
+            raise RunFolderError(
+                f"{path}: the folder already holds a run; fix: choose another --out, or pass --overwrite to replace it"
+            )
+        if overwrite and not reuse:
+            check_removable(path)
     path.mkdir(parents=True, exist_ok=True)
+    (path / RUN_MARKER).touch()
     return path
+
+
+def check_removable(path: Path) -> None:
+    """Refuse to replace a non-empty folder this tool did not make: --overwrite must never delete (or write over)
+    a user's files because --out named the wrong folder."""
+    if path.is_dir() and any(path.iterdir()) and not (path / RUN_MARKER).is_file():
+        raise RunFolderError(
+            f"{path}: --overwrite replaces only a run folder made by this tool (one holding {RUN_MARKER}), found a "
+            "folder without it; fix: choose another --out, or delete the folder yourself if it really is an old run"
+        )
 
 
 def write_bytes(path: Path, data: bytes) -> None:

@@ -89,6 +89,18 @@ def test_duplicate_case_names_and_count_mismatch():
         parse_config(bad)
 
 
+@pytest.mark.parametrize("name", ["../../x", "/abs/path", "..", ".", ".hidden", "a/b", "a\\b", "a b", "", "x" * 65])
+def test_a_case_name_that_is_not_one_folder_name_is_refused(name):
+    """cases/<name> is the case's folder: a name that would leave it (or hide it) is refused at the boundary."""
+    with pytest.raises(ConfigError, match=r"cases\[0\]\.name: expected a case name of 1-64 letters.*fix: rename"):
+        parse_config(_with(case_name=name))
+
+
+@pytest.mark.parametrize("name", ["7", 7, "phi15", "omega-kappa", "r0.5_b", "x" * 64])
+def test_ordinary_case_names_are_accepted(name):
+    assert parse_config(_with(case_name=name)).cases[0].name == str(name)
+
+
 def test_file_level_errors(tmp_path):
     with pytest.raises(ConfigError, match=r"expected a YAML config file, found nothing there"):
         load_config(tmp_path / "missing.yaml")

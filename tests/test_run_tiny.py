@@ -143,6 +143,26 @@ def test_a_run_folder_of_another_config_is_refused(tiny_config, tmp_path):
         run.main(load_config(tiny_config), out, show_progress=False)
 
 
+def test_overwrite_replaces_only_a_folder_the_tool_made(tiny_config, tmp_path):
+    from pipeline import runfolder
+    from pipeline.errors import RunFolderError
+    from pipeline.stages import run
+
+    config = load_config(tiny_config)
+    mine = tmp_path / "thesis"
+    mine.mkdir()
+    (mine / "chapter1.tex").write_text("years of work")
+    with pytest.raises(RunFolderError, match=r"--overwrite replaces only a run folder made by this tool.*fix:"):
+        run.main(config, mine, overwrite=True, show_progress=False)
+    assert (mine / "chapter1.tex").read_text() == "years of work"
+    # a folder this tool made (its marker inside) is replaced: the old run's files are gone
+    made = runfolder.prepare(tmp_path / "old-run")
+    (made / "comparison.csv").write_text("old")
+    assert (made / runfolder.RUN_MARKER).is_file()
+    fresh = run.prepare_run_dir(config, made, overwrite=True)
+    assert fresh == made and not (made / "comparison.csv").exists() and (made / runfolder.RUN_MARKER).is_file()
+
+
 # comparison.csv's header for a config whose cases all have known orientation, as written before orientation from
 # the photos existed (tests/test_orientation_run.py covers the other kind): no column added, none moved
 KNOWN_ORIENTATION_HEADER = (

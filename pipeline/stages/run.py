@@ -40,6 +40,7 @@ def prepare_run_dir(config: Config, path: Path, overwrite: bool) -> Path:
             )
         return path
     if path.is_dir() and overwrite:
+        runfolder.check_removable(path)
         shutil.rmtree(path)
     return runfolder.prepare(path, overwrite=overwrite)
 
