@@ -56,6 +56,18 @@ def _run_dir(out: str | None, stage: str, config_path: str) -> Path:
     return Path(out) if out is not None else runfolder.default_run_dir(f"{stage}-{Path(config_path).stem}")
 
 
+# Exit codes: 0 everything finished; 1 the command finished but some cases (run) or exposures (detect) failed,
+# each named on stderr and in the run folder; 2 nothing was done (a bad config, argument or folder).
+EXIT_SOME_FAILED = 1
+EXIT_REFUSED = 2
+
+
+def _failures(what: str, failed: list[str]) -> int:
+    for line in failed:
+        print(f"failed {what} {line}", file=sys.stderr)
+    return EXIT_SOME_FAILED if failed else 0
+
+
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     # each stage is imported when asked for: `predict` should not pay for Mitsuba, OpenCV and matplotlib
@@ -81,6 +93,7 @@ def main(argv: list[str] | None = None) -> int:
 
             run_dir = detect.main(config, Path(args.out), cases=args.case, **quiet)
             print(f"wrote detections.csv per exposure, {run_dir}/detect_summary.csv and {run_dir}/detect_report.md")
+            return _failures("exposure", detect.failed_exposures(run_dir))
         elif args.stage == "orient":
             from .stages import orient
 
@@ -94,9 +107,10 @@ def main(argv: list[str] | None = None) -> int:
             run_dir = run.main(config, _run_dir(args.out, "run", args.config), args.overwrite, workers=args.workers,
                                scheduler=args.scheduler, **quiet)  # fmt: skip
             print(f"wrote {run_dir}/comparison.csv, {run_dir}/report.md and {run_dir}/report.html")
+            return _failures("case", run.failed_cases(run_dir))
     except PipelineError as exc:
         print(f"error: {exc}", file=sys.stderr)
-        return 2
+        return EXIT_REFUSED
     return 0
 
 

@@ -148,6 +148,14 @@ def write_csv(path: Path, rows: list[dict[str, object]], exact: bool = False) ->
     write_text(path, buf.getvalue())
 
 
+def read_csv(path: Path) -> list[dict[str, str]]:
+    """The rows of a CSV file of the run folder (write_csv's), as dicts of strings; [] when it does not exist."""
+    if not path.is_file():
+        return []
+    with open(path, newline="", encoding="utf-8") as fh:
+        return list(csv.DictReader(fh))
+
+
 @contextlib.contextmanager
 def atomic_path(path: Path, suffix: str = "") -> Iterator[Path]:
     """A temporary path beside `path` for writers that need a file name (EXR, PNG); on success it replaces

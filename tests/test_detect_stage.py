@@ -102,6 +102,15 @@ def test_stage_writes_detections_and_a_report_and_survives_a_corrupt_image(run_f
     assert "Done-when figures" in (run_dir / "detect_report.md").read_text()
 
 
+def test_command_line_exits_1_and_names_the_exposure_that_failed(run_folder, capsys):
+    from pipeline.__main__ import EXIT_SOME_FAILED, main
+
+    config_path, run_dir = run_folder
+    assert main(["detect", str(config_path), "--out", str(run_dir), "--quiet"]) == EXIT_SOME_FAILED
+    err = capsys.readouterr().err
+    assert "failed exposure a/station3:" in err and "readable OpenEXR" in err and "station1" not in err
+
+
 def test_command_line_refuses_a_folder_without_renders(tmp_path):
     out = subprocess.run(
         [sys.executable, "-m", "pipeline", "detect", str(REPO / "configs" / "paper_table1.yaml"),

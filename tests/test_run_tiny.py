@@ -4,6 +4,7 @@ wrote before."""
 
 import csv
 import json
+import shutil
 import signal
 import subprocess
 import time
@@ -141,6 +142,18 @@ def test_a_run_folder_of_another_config_is_refused(tiny_config, tmp_path):
     (out / "config.resolved.yaml").write_text(json.dumps({"name": "other"}))
     with pytest.raises(RunFolderError, match="holds a run of another config.*--overwrite"):
         run.main(load_config(tiny_config), out, show_progress=False)
+
+
+@pytest.mark.slow
+def test_the_command_exits_1_and_names_the_failed_case(tiny_config, tiny_run, tmp_path, capsys):
+    from pipeline.__main__ import EXIT_SOME_FAILED, main
+
+    out = tmp_path / "run"
+    shutil.copytree(tiny_run, out)  # resumed: only the failing case's stage runs again
+    assert main(["run", str(tiny_config), "--out", str(out), "--quiet"]) == EXIT_SOME_FAILED
+    err = capsys.readouterr().err
+    assert "failed case blind: compare: PipelineError: case blind: expected targets detected" in err
+    assert "traceback in cases/blind/error.txt" in err and "failed case good" not in err
 
 
 def test_overwrite_replaces_only_a_folder_the_tool_made(tiny_config, tmp_path):

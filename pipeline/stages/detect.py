@@ -97,3 +97,9 @@ def main(config: Config, run_dir: Path, overwrite: bool = False, *, cases: list[
         run_dir / runfolder.DETECT_JSON, json.dumps({"settings": settings.__dict__}, indent=2, default=list) + "\n"
     )
     return run_dir
+
+
+def failed_exposures(run_dir: Path) -> list[str]:
+    """Lines "case/exposure: error" for the exposures the last detect of `run_dir` failed on (detect_summary.csv)."""
+    return [f"{row['case']}/{row['exposure']}: {row['error']}"
+            for row in runfolder.read_csv(run_dir / runfolder.DETECT_SUMMARY_CSV) if row.get("error")]  # fmt: skip

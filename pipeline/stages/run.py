@@ -140,11 +140,13 @@ def main(config: Config, run_dir: Path, overwrite: bool = False, *, workers: int
         if client is not None:
             client.close()
     write_report(config, run_dir, outcomes)
-    failed = [o for o in outcomes if not o.ok]
-    if failed and show_progress:
-        for o in failed:
-            print(f"case {o.name} failed: {o.error} (traceback in cases/{o.name}/error.txt)")
     return run_dir
+
+
+def failed_cases(run_dir: Path) -> list[str]:
+    """Lines "case: error (traceback in ...)" for the cases of the run in `run_dir` that failed (comparison.csv)."""
+    return [f"{row['case']}: {row['error']} (traceback in {runfolder.CASES_DIR}/{row['case']}/{runfolder.ERROR_TXT})"
+            for row in runfolder.read_csv(run_dir / runfolder.COMPARISON_CSV) if row["status"] != "ok"]  # fmt: skip
 
 
 def write_detect_summary(config: Config, run_dir: Path) -> None:
