@@ -35,7 +35,8 @@ def _safe_name(name: str) -> str:
 
 
 class _Model(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    # allow_inf_nan: .inf or .nan in a YAML number is a mistake, never a setting (it put inf in every column)
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
 
 class Distortion(_Model):
@@ -415,6 +416,8 @@ def _describe(err: dict[str, Any]) -> str:
         return f"{parent}: too few values (no item [{err['loc'][-1]}]); fix: give every value, e.g. [X, Y, Z]"
     if kind == "missing":
         return f"{loc}: required key is missing; fix: add it (see configs/paper_table1.yaml)"
+    if kind == "finite_number":
+        return f"{loc}: expected a finite number, found {found!r}; fix: give a number (.inf and .nan are not values)"
     msg = err["msg"].removeprefix("Value error, ")
     if loc == "<top level>" and kind == "value_error":
         return msg  # a whole-config check: its message names the key path and what it found

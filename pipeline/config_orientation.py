@@ -20,7 +20,8 @@ _COLLINEAR_RATIO = 1e-8
 
 
 class _Model(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    # allow_inf_nan: .inf or .nan in a YAML number is a mistake, never a setting (it put inf in every column)
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
 
 class ControlConfig(_Model):

@@ -101,6 +101,15 @@ def test_ordinary_case_names_are_accepted(name):
     assert parse_config(_with(case_name=name)).cases[0].name == str(name)
 
 
+def test_infinite_and_nan_numbers_are_refused_everywhere():
+    data = _with(image_sigma_um=float("inf"))
+    data["cases"][0]["stations"][1]["position_m"][1] = float("nan")
+    with pytest.raises(ConfigError) as err:
+        parse_config(data)
+    assert "image_sigma_um: expected a finite number, found inf; fix:" in str(err.value)
+    assert "cases[0].stations[1].position_m[1]: expected a finite number, found nan; fix:" in str(err.value)
+
+
 def test_file_level_errors(tmp_path):
     with pytest.raises(ConfigError, match=r"expected a YAML config file, found nothing there"):
         load_config(tmp_path / "missing.yaml")
