@@ -17,7 +17,8 @@ import csv
 import time
 from pathlib import Path
 
-from pipeline.config import parse_config, read_config_yaml
+from pipeline.config import parse_config
+from pipeline.config_file import read_config_yaml
 from pipeline.stages import run
 
 

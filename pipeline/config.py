@@ -1,8 +1,8 @@
 """Run configuration: YAML in, validated typed objects out.
 
-The YAML is read once at the edge (`load_config`) with `yaml.safe_load` and validated into frozen pydantic
-models; everything downstream trusts those objects. A bad file fails with a `ConfigError` that names the key
-path, what was expected, what was found and the likely fix.
+The YAML is read once at the edge (`load_config`, through config_file.py's bounded safe loader) and validated
+into frozen pydantic models; everything downstream trusts those objects. A bad file fails with a `ConfigError`
+that names the key path, what was expected, what was found and the likely fix.
 
 Frames and units (see docs/dataflow.md): object coordinates in metres in the paper's frame (X along the base,
 Y the depth axis with the stations at Y0 > 0, Z up); film coordinates in millimetres from the principal point.
@@ -16,14 +16,17 @@ from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
-import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from .camera.frames import cam_from_object
+from .config_file import read_config_yaml
 from .config_orientation import OrientationConfig, check_control
 from .errors import ConfigError
 
 AXES = ("X", "Y", "Z")
+# Targets along one grid axis: 24 m at 1 cm spacing is 2,401; more is a mistake in stop or step, and would build
+# millions of targets before anything else failed.
+MAX_GRID_VALUES = 10_000
 # A case name is one folder name (cases/<name>): no separators, no "." or "..", not hidden, not too long.
 CASE_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,63}")
 
@@ -93,6 +96,12 @@ class AxisRange(_Model):
     def _ordered(self) -> AxisRange:
         if self.stop < self.start:
             raise ValueError(f"expected stop >= start, found start={self.start}, stop={self.stop}")
+        n = math.floor((self.stop - self.start) / self.step + 1e-9) + 1
+        if n > MAX_GRID_VALUES:
+            raise ValueError(
+                f"expected at most {MAX_GRID_VALUES} grid values along an axis, found {n} (start {self.start}, "
+                f"stop {self.stop}, step {self.step}); fix: check stop and step"
+            )
         return self
 
     def values(self) -> np.ndarray:
@@ -295,7 +304,9 @@ class CaseConfig(_Model):
 
 
 class SimulationConfig(_Model):
-    trials: int = Field(default=10_000, ge=2)
+    # bounded so that a typo (1e12) is refused instead of filling memory: 10^7 trials of a few hundred points
+    # is already hours and gigabytes
+    trials: int = Field(default=10_000, ge=2, le=10_000_000)
     seed: int = Field(default=0, ge=0)
 
 
@@ -410,7 +421,7 @@ def _describe(err: dict[str, Any]) -> str:
     kind = err["type"]
     found = err.get("input")
     if kind == "extra_forbidden":
-        return f"{loc}: unknown key (found {found!r}); fix: check its spelling against docs/config.md"
+        return f"{loc}: unknown key (found {_shown(found)}); fix: check its spelling against docs/config.md"
     if kind == "missing" and err["loc"] and isinstance(err["loc"][-1], int):
         parent = _format_loc(tuple(err["loc"][:-1]))
         return f"{parent}: too few values (no item [{err['loc'][-1]}]); fix: give every value, e.g. [X, Y, Z]"
@@ -421,10 +432,13 @@ def _describe(err: dict[str, Any]) -> str:
     msg = err["msg"].removeprefix("Value error, ")
     if loc == "<top level>" and kind == "value_error":
         return msg  # a whole-config check: its message names the key path and what it found
-    shown = repr(found)
-    if len(shown) > 80:
-        shown = shown[:77] + "..."
-    return f"{loc}: {msg}; found {shown}"
+    return f"{loc}: {msg}; found {_shown(found)}"
+
+
+def _shown(value: Any) -> str:
+    """repr of a value, cut to 80 characters (an unknown key's value can be a whole subtree)."""
+    shown = repr(value)
+    return shown if len(shown) <= 80 else shown[:77] + "..."
 
 
 def parse_config(data: Any, source: str = "<config>") -> Config:
@@ -438,33 +452,6 @@ def parse_config(data: Any, source: str = "<config>") -> Config:
     except ValidationError as exc:
         lines = [_describe(e) for e in exc.errors()]
         raise ConfigError(f"{source}: invalid configuration\n  " + "\n  ".join(lines)) from None
-
-
-def _merged(base: dict, over: dict) -> dict:
-    """`over` on top of `base`, mappings merged key by key, anything else (lists too) replaced."""
-    out = dict(base)
-    for k, v in over.items():
-        out[k] = _merged(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
-    return out
-
-
-def read_config_yaml(path: Path, chain: tuple[Path, ...] = ()) -> dict:
-    """The YAML mapping of a config file, with `base: OTHER.yaml` (relative to the file) read first and this
-    file's keys merged over it, so that a variant of a config states only what differs."""
-    if not path.is_file():
-        raise ConfigError(f"{path}: expected a YAML config file, found nothing there; fix: check the path")
-    if path.resolve() in chain:
-        raise ConfigError(f"{path}: `base:` chain loops back to itself; fix: point base at another config")
-    try:
-        data = yaml.safe_load(path.read_text(encoding="utf-8"))
-    except yaml.YAMLError as exc:
-        raise ConfigError(f"{path}: not valid YAML ({exc}); fix: correct the syntax at the position shown") from None
-    if not isinstance(data, dict) or "base" not in data:
-        return data
-    base = data.pop("base")
-    if not isinstance(base, str):
-        raise ConfigError(f"{path}: base: expected the path of another config file, found {base!r}")
-    return _merged(read_config_yaml(path.parent / base, chain + (path.resolve(),)), data)
 
 
 def load_config(path: str | Path) -> Config:

@@ -123,6 +123,54 @@ def test_file_level_errors(tmp_path):
         load_config(lst)
 
 
+def test_a_file_that_would_exhaust_the_reader_is_refused(tmp_path):
+    """An alias bomb (nine levels of nine aliases: 9^9 strings once expanded, 300 bytes on disk) is refused while
+    counting, a non-UTF-8 file names its first bad byte, and `base:` must name a YAML file within a short chain."""
+    lines = ['l0: &l0 ["x","x","x","x","x","x","x","x","x"]']
+    lines += [f"l{i}: &l{i} [{','.join([f'*l{i - 1}'] * 9)}]" for i in range(1, 9)]
+    bomb = tmp_path / "bomb.yaml"
+    bomb.write_text("\n".join(lines) + "\n")
+    with pytest.raises(ConfigError, match=r"expected at most 100000 values once aliases .* are expanded.*fix:"):
+        load_config(bomb)
+    many = tmp_path / "aliases.yaml"
+    many.write_text("a: &a 1\nb: [" + ", ".join(["*a"] * 101) + "]\n")
+    with pytest.raises(ConfigError, match=r"not valid YAML \(more than 100 alias references"):
+        load_config(many)
+    latin = tmp_path / "latin1.yaml"
+    latin.write_bytes("name: Gruß\n".encode("latin-1"))
+    with pytest.raises(ConfigError, match=r"expected UTF-8 text, found byte 0xdf at offset 9; fix: save"):
+        load_config(latin)
+    not_yaml = tmp_path / "pw.yaml"
+    not_yaml.write_text("base: /etc/passwd\n")
+    with pytest.raises(ConfigError, match=r"base: expected the path of another config file \(.yaml or .yml\)"):
+        load_config(not_yaml)
+    for i in range(10):  # c0 <- c1 <- ... <- c9: nine links
+        text = yaml.safe_dump(MINIMAL) if i == 0 else f"base: c{i - 1}.yaml\n"
+        (tmp_path / f"c{i}.yaml").write_text(text)
+    assert load_config(tmp_path / "c7.yaml").cases[0].name == "a"
+    with pytest.raises(ConfigError, match=r"expected at most 8 configs in a `base:` chain"):
+        load_config(tmp_path / "c9.yaml")
+    big = tmp_path / "big.yaml"
+    big.write_text("# " + "x" * (1 << 20) + "\n")
+    with pytest.raises(ConfigError, match=r"expected a config file of at most 1048576 bytes"):
+        load_config(big)
+
+
+def test_sizes_that_would_hang_a_run_are_refused():
+    with pytest.raises(ConfigError, match=r"simulation\.trials: Input should be less than or equal to 10000000"):
+        parse_config(_with(simulation={"trials": 10**12}))
+    grid = {"x_m": {"start": 0, "stop": 1e7, "step": 1}}
+    with pytest.raises(ConfigError, match=r"test_object\.x_m: expected at most 10000 grid values along an axis"):
+        parse_config(_with(test_object=grid))
+
+
+def test_an_unknown_key_shows_its_value_cut_short():
+    with pytest.raises(ConfigError) as err:
+        parse_config(_with(extra_key=list(range(1000))))
+    (line,) = [x for x in str(err.value).splitlines() if "extra_key" in x]
+    assert "unknown key" in line and "..." in line and len(line) < 200
+
+
 def test_a_config_states_only_what_differs_from_its_base(tmp_path):
     (tmp_path / "parent.yaml").write_text(yaml.safe_dump(MINIMAL | {"compare": {"seed": 3, "comparator_sigma_um": 4}}))
     child = tmp_path / "child.yaml"
