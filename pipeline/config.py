@@ -27,6 +27,8 @@ AXES = ("X", "Y", "Z")
 # Targets along one grid axis: 24 m at 1 cm spacing is 2,401; more is a mistake in stop or step, and would build
 # millions of targets before anything else failed.
 MAX_GRID_VALUES = 10_000
+# The shortest base between a case's two stations (1 mm): shorter is a repeated station, not a stereo pair.
+MIN_BASE_M = 1e-3
 # A case name is one folder name (cases/<name>): no separators, no "." or "..", not hidden, not too long.
 CASE_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,63}")
 
@@ -294,6 +296,18 @@ class CaseConfig(_Model):
         if isinstance(v, (list, tuple)) and len(v) != 2:
             raise ValueError(f"expected exactly 2 stations (a stereo pair), found {len(v)}")
         return v
+
+    @model_validator(mode="after")
+    def _distinct_stations(self) -> CaseConfig:
+        # no base, no intersection: every ray pair is parallel and each normal matrix singular
+        base_m = math.dist(self.stations[0].position_m, self.stations[1].position_m)
+        if base_m < MIN_BASE_M:
+            raise ValueError(
+                f"expected the two stations at least {MIN_BASE_M * 1e3:g} mm apart (the base), found "
+                f"{base_m * 1e3:.3g} mm between {list(self.stations[0].position_m)} and "
+                f"{list(self.stations[1].position_m)}; fix: move one station"
+            )
+        return self
 
     @field_validator("coverage_mm")
     @classmethod

@@ -164,6 +164,12 @@ def test_sizes_that_would_hang_a_run_are_refused():
         parse_config(_with(test_object=grid))
 
 
+def test_a_case_whose_stations_coincide_is_refused():
+    same = [{"position_m": [11.4, 20, 2]}, {"position_m": [11.4, 20, 2.0000001]}]
+    with pytest.raises(ConfigError, match=r"cases\[0\]: expected the two stations at least 1 mm apart"):
+        parse_config(_with(case_stations=same))
+
+
 def test_an_unknown_key_shows_its_value_cut_short():
     with pytest.raises(ConfigError) as err:
         parse_config(_with(extra_key=list(range(1000))))
