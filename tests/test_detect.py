@@ -4,6 +4,8 @@ Tolerances are stated per test; images are small (≤ 0.5 MP) so the whole file 
 """
 
 import math
+import struct
+import zlib
 
 import numpy as np
 import pytest
@@ -15,6 +17,7 @@ from pipeline.detect.detector import detect_image
 from pipeline.detect.images import load_image, tone_map_u8
 from pipeline.detect.markers import decode_markers
 from pipeline.detect.settings import DetectSettings
+from pipeline.detect.table import read_truth
 from pipeline.errors import DetectError
 from pipeline.imaging import synthetic
 from pipeline.testfield.plates import plate_layout
@@ -268,6 +271,24 @@ def test_bad_files_fail_with_a_clear_message(tmp_path):
     (tmp_path / "notes.txt").write_text("hello")
     with pytest.raises(DetectError, match="expected an image with suffix"):
         load_image(tmp_path / "notes.txt")
+
+    # a 300-byte PNG whose header claims 200,000 x 200,000 px: OpenCV refuses it, and so do we, without a traceback
+    def chunk(kind: bytes, data: bytes) -> bytes:
+        return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data))
+
+    header = chunk(b"IHDR", struct.pack(">IIBBBBB", 200_000, 200_000, 8, 0, 0, 0, 0))
+    (tmp_path / "bomb.png").write_bytes(b"\x89PNG\r\n\x1a\n" + header + chunk(b"IDAT", zlib.compress(bytes(999))))
+    with pytest.raises(DetectError, match=r"expected a PNG image OpenCV can read, found it refused.*fix:"):
+        load_image(tmp_path / "bomb.png")
+
+
+def test_a_truth_table_that_is_not_numeric_is_refused(tmp_path):
+    path = tmp_path / "truth.csv"
+    path.write_text("target_id,u_px,v_px,visible\n1,2.5,3.5,1\n2,,,0\nabc,2,3,1\n")
+    with pytest.raises(DetectError, match=r"expected numbers in column target_id, found 'abc'; fix:"):
+        read_truth(path)
+    path.write_text("target_id,u_px,v_px,visible\n1,2.5,3.5,1\n2,,,0\n")
+    assert np.isnan(read_truth(path)["u_px"][1])  # a target outside the image has no pixel position
 
 
 def test_wrong_array_shape_is_refused(layout):

@@ -36,7 +36,13 @@ def load_image(path: str | Path) -> np.ndarray:
     if suffix == ".exr":
         image = _read_exr(path)
     else:
-        raw = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+        try:
+            raw = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+        except cv2.error as exc:  # e.g. a header claiming more than OpenCV's 2^30-pixel limit (a decompression bomb)
+            raise DetectError(
+                f"{path}: expected a {suffix[1:].upper()} image OpenCV can read, found it refused: "
+                f"{str(exc).strip().splitlines()[-1]}; fix: check the file (its header may claim a huge size)"
+            ) from None
         if raw is None or raw.size == 0:
             raise DetectError(
                 f"{path}: expected a readable {suffix[1:].upper()} image, found data OpenCV cannot decode "

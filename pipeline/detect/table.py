@@ -80,7 +80,20 @@ def read_truth(path: Path) -> dict[str, np.ndarray] | None:
             out[key] = np.array([float(v) if v != "" else np.nan for v in vals])
         except ValueError:
             out[key] = np.array(vals)
+    for key in ("target_id", "u_px", "v_px", "visible"):
+        if out[key].dtype.kind != "f" or (key in ("target_id", "visible") and not np.isfinite(out[key]).all()):
+            bad = next(v for v in out[key] if not _is_number(v))
+            raise DetectError(
+                f"{path}: expected numbers in column {key}, found {str(bad)[:40]!r}; fix: re-render the exposure"
+            )
     return out
+
+
+def _is_number(value) -> bool:
+    try:
+        return np.isfinite(float(value))
+    except ValueError:
+        return False
 
 
 def find_image(folder: Path) -> Path | None:
