@@ -111,6 +111,11 @@ def main(argv: list[str] | None = None) -> int:
     except PipelineError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_REFUSED
+    except OSError as exc:  # a read-only folder, a full disk: every write is atomic, so earlier files are intact
+        where = exc.filename if exc.filename is not None else "the run folder"
+        print(f"error: {where}: expected to write the run there, found {exc.strerror or exc}; fix: choose a "
+              "writable --out with free space (the files written before are intact)", file=sys.stderr)  # fmt: skip
+        return EXIT_REFUSED
     return 0
 
 

@@ -85,7 +85,7 @@ def prepare(path: str | Path, overwrite: bool = False, reuse: bool = False) -> P
     path = Path(path)
     if path.exists() and not path.is_dir():
         raise RunFolderError(f"{path}: expected a folder for the run, found a file; fix: choose another --out")
-    if path.is_dir() and any(path.iterdir()):
+    if _holds_files(path):
         if not (overwrite or reuse):
             raise RunFolderError(
                 f"{path}: the folder already holds a run; fix: choose another --out, or pass --overwrite to replace it"
@@ -97,10 +97,43 @@ def prepare(path: str | Path, overwrite: bool = False, reuse: bool = False) -> P
     return path
 
 
+def _holds_files(path: Path) -> bool:
+    """Whether folder `path` holds anything besides the tool's marker (a fresh run folder holds only that)."""
+    return path.is_dir() and any(p.name != RUN_MARKER for p in path.iterdir())
+
+
+@contextlib.contextmanager
+def locked(path: Path) -> Iterator[None]:
+    """Hold the lock of run folder `path` (an exclusive flock on its RUN_MARKER) for the block: a second process
+    on the same folder is refused instead of interleaving its writes. The kernel drops the lock when the process
+    ends however it ends, so a killed run leaves no stale lock."""
+    import fcntl
+
+    fd = os.open(path / RUN_MARKER, os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise RunFolderError(
+                f"{path}: expected a run folder no other process is using, found it locked by a running pipeline; "
+                "fix: wait for that run to finish, or choose another --out"
+            ) from None
+        yield
+    finally:
+        os.close(fd)
+
+
+def check_unlocked(path: Path) -> None:
+    """RunFolderError (locked's) when a running process holds the lock of run folder `path`."""
+    if (path / RUN_MARKER).is_file():
+        with locked(path):
+            pass
+
+
 def check_removable(path: Path) -> None:
     """Refuse to replace a non-empty folder this tool did not make: --overwrite must never delete (or write over)
     a user's files because --out named the wrong folder."""
-    if path.is_dir() and any(path.iterdir()) and not (path / RUN_MARKER).is_file():
+    if _holds_files(path) and not (path / RUN_MARKER).is_file():
         raise RunFolderError(
             f"{path}: --overwrite replaces only a run folder made by this tool (one holding {RUN_MARKER}), found a "
             "folder without it; fix: choose another --out, or delete the folder yourself if it really is an old run"

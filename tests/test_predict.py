@@ -141,3 +141,19 @@ def test_cli_reports_a_bad_config_without_a_traceback(tmp_path):
     assert proc.returncode == 2
     assert "Traceback" not in proc.stderr
     assert "cases[0].stations: expected exactly 2 stations" in proc.stderr
+
+
+def test_an_output_folder_that_cannot_be_written_is_a_clean_error(tmp_path, capsys):
+    from pipeline.__main__ import EXIT_REFUSED, main
+
+    config = tmp_path / "one.yaml"
+    config.write_text(
+        "cases:\n  - name: a\n    camera: C-120\n"
+        "    stations: [{position_m: [11.4, 20, 2]}, {position_m: [12.6, 20, 2]}]\n"
+    )
+    blocker = tmp_path / "a-file"
+    blocker.write_text("not a folder")
+    assert main(["predict", str(config), "--out", str(blocker / "run"), "--quiet"]) == EXIT_REFUSED
+    err = capsys.readouterr().err
+    assert f"error: {blocker / 'run'}: expected to write the run there, found Not a directory; fix:" in err
+    assert "Traceback" not in err

@@ -176,6 +176,23 @@ def test_overwrite_replaces_only_a_folder_the_tool_made(tiny_config, tmp_path):
     assert fresh == made and not (made / "comparison.csv").exists() and (made / runfolder.RUN_MARKER).is_file()
 
 
+def test_a_second_run_on_a_folder_in_use_is_refused(tiny_config, tmp_path):
+    from pipeline import runfolder
+    from pipeline.errors import RunFolderError
+    from pipeline.stages import run
+
+    config = load_config(tiny_config)
+    out = runfolder.prepare(tmp_path / "run")
+    with runfolder.locked(out):  # as a running `pipeline run` holds it
+        with pytest.raises(RunFolderError, match=r"found it locked by a running pipeline; fix: wait"):
+            run.main(config, out, show_progress=False)
+        with pytest.raises(RunFolderError, match=r"locked by a running pipeline"):
+            run.main(config, out, overwrite=True, show_progress=False)
+        assert out.is_dir() and (out / runfolder.RUN_MARKER).is_file()  # --overwrite deleted nothing
+    with runfolder.locked(out):  # released when the holder is done (or dies): the folder can be locked again
+        pass
+
+
 # comparison.csv's header for a config whose cases all have known orientation, as written before orientation from
 # the photos existed (tests/test_orientation_run.py covers the other kind): no column added, none moved
 KNOWN_ORIENTATION_HEADER = (

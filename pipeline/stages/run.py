@@ -41,6 +41,7 @@ def prepare_run_dir(config: Config, path: Path, overwrite: bool) -> Path:
         return path
     if path.is_dir() and overwrite:
         runfolder.check_removable(path)
+        runfolder.check_unlocked(path)  # never delete a folder another run is writing
         shutil.rmtree(path)
     return runfolder.prepare(path, overwrite=overwrite)
 
@@ -111,10 +112,16 @@ def _terminate_on_sigterm() -> None:
 
 def main(config: Config, run_dir: Path, overwrite: bool = False, *, workers: int = 1, scheduler: str | None = None,
          show_progress: bool = True) -> Path:  # fmt: skip
-    """predict → render → detect → triangulate → compare → report for every case; returns the run folder."""
+    """predict → render → detect → triangulate → compare → report for every case; returns the run folder. The
+    folder is locked while the run lasts (runfolder.locked): a second run on it is refused."""
+    run_dir = prepare_run_dir(config, run_dir, overwrite)
+    with runfolder.locked(run_dir):
+        return _run_locked(config, run_dir, workers, scheduler, show_progress)
+
+
+def _run_locked(config: Config, run_dir: Path, workers: int, scheduler: str | None, show_progress: bool) -> Path:
     from concurrent.futures import wait
 
-    run_dir = prepare_run_dir(config, run_dir, overwrite)
     runfolder.write_inputs(run_dir, config)
     _terminate_on_sigterm()
     executor, client = _executor(workers, scheduler)
