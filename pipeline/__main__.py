@@ -11,8 +11,19 @@ from .config import load_config
 from .errors import PipelineError
 
 
+def _version() -> str:
+    """The installed package's version (pyproject.toml), or "unknown" when run from a tree never installed."""
+    from importlib import metadata
+
+    try:
+        return metadata.version("pipeline")
+    except metadata.PackageNotFoundError:
+        return "unknown"
+
+
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="python -m pipeline", description=__doc__)
+    parser.add_argument("--version", action="version", version=f"%(prog)s {_version()}")
     sub = parser.add_subparsers(dest="stage", required=True, metavar="STAGE")
     p = sub.add_parser("predict", help="predict σX, σY, σZ of every case with every accuracy model")
     p.add_argument("config", help="YAML config, e.g. configs/paper_table1.yaml")
@@ -81,7 +92,7 @@ def main(argv: list[str] | None = None) -> int:
                 raise PipelineError(f"--workers: expected a positive integer, found {args.workers}")
             run_dir = predict.main(config, _run_dir(args.out, "predict", args.config), args.overwrite,
                                    workers=args.workers, **quiet)  # fmt: skip
-            print(f"wrote {run_dir}/comparison.csv, {run_dir}/visibility.csv and {run_dir}/report.md")
+            print(f"wrote {run_dir}/comparison.csv, {run_dir}/visibility.csv, {run_dir}/report.md and report.html")
         elif args.stage == "render":
             from .stages import render
 

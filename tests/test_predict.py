@@ -124,6 +124,8 @@ def test_cli_on_the_paper_config(tmp_path):
     text = (out / "report.md").read_text()
     assert "## σY (mm)" in text and "| 12 | C-120 | 184/147/147 |" in text
     assert (out / "config.resolved.yaml").is_file()
+    html = (out / "report.html").read_text()
+    assert "<table" in html and "184/147/147" in html  # the same report, as a page
     assert "numpy" in json.loads((out / "versions.json").read_text())
 
     # same config, same CSV; and an existing run is not overwritten silently
@@ -157,3 +159,11 @@ def test_an_output_folder_that_cannot_be_written_is_a_clean_error(tmp_path, caps
     err = capsys.readouterr().err
     assert f"error: {blocker / 'run'}: expected to write the run there, found Not a directory; fix:" in err
     assert "Traceback" not in err
+
+
+def test_version_is_printed(capsys):
+    from pipeline.__main__ import main
+
+    with pytest.raises(SystemExit) as done:
+        main(["--version"])
+    assert done.value.code == 0 and capsys.readouterr().out.startswith("python -m pipeline 0.")

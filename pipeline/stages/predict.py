@@ -1,5 +1,5 @@
 """Predict stage: every accuracy model for every case; writes comparison.csv, visibility.csv (what the photos can
-measure) and report.md. Thin."""
+measure), report.md and report.html. Thin."""
 
 from __future__ import annotations
 
@@ -8,6 +8,7 @@ from pathlib import Path
 from .. import runfolder
 from ..accuracy.prediction import comparison_rows, predict, visibility_rows
 from ..config import Config
+from ..report.html import markdown_to_html
 from ..report.prediction import predict_markdown
 
 
@@ -20,5 +21,7 @@ def main(config: Config, run_dir: Path, overwrite: bool = False, *, workers: int
         results = predict(config, workers=workers, progress=advance)
     runfolder.write_csv(run_dir / runfolder.COMPARISON_CSV, comparison_rows(results))
     runfolder.write_csv(run_dir / runfolder.VISIBILITY_CSV, visibility_rows(results))
-    runfolder.write_text(run_dir / runfolder.REPORT_MD, predict_markdown(config, results))
+    md = predict_markdown(config, results)
+    runfolder.write_text(run_dir / runfolder.REPORT_MD, md)
+    runfolder.write_text(run_dir / runfolder.REPORT_HTML, markdown_to_html(md, {}, f"{config.name}: prediction"))
     return run_dir
