@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import contextlib
 import csv
+import hashlib
 import io
 import json
 import math
@@ -179,6 +180,15 @@ def write_csv(path: Path, rows: list[dict[str, object]], exact: bool = False) ->
     for row in rows:
         writer.writerow([_cell(row[k], exact) if k in row else "" for k in header])
     write_text(path, buf.getvalue())
+
+
+def file_sha256(path: Path) -> str:
+    """Hex sha256 of a file's bytes (read in 8 MiB blocks: a render can be gigabytes)."""
+    digest = hashlib.sha256()
+    with open(path, "rb") as fh:
+        while block := fh.read(1 << 23):
+            digest.update(block)
+    return digest.hexdigest()
 
 
 def read_csv(path: Path) -> list[dict[str, str]]:

@@ -300,6 +300,12 @@ def test_stage_writes_run_folder_reuses_and_overwrites(tmp_path):
 
     render_stage.main(load_config(cfg_path), out, show_progress=False)  # same inputs: reused
     assert (folder / "image.exr").stat().st_mtime_ns == mtime
+    assert set(json.loads((folder / "render.json").read_text())["files"]) == {"image.exr", "image.png", "truth.csv"}
+    # a file changed on disk (shifted by one pixel) no longer matches its recorded sha256: rendered again
+    write_exr(folder / "image.exr", np.roll(img, 1, axis=1))
+    render_stage.main(load_config(cfg_path), out, show_progress=False)
+    assert np.array_equal(read_exr(folder / "image.exr"), img)
+    mtime = (folder / "image.exr").stat().st_mtime_ns
     render_stage.main(load_config(cfg_path), out, overwrite=True, show_progress=False)  # forced
     assert (folder / "image.exr").stat().st_mtime_ns != mtime
     assert np.array_equal(read_exr(folder / "image.exr"), img)  # and bitwise the same pixels

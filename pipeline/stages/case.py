@@ -164,8 +164,11 @@ def _stage_detect(config: Config, ci: int, folder: Path, get_renderer) -> tuple[
         if rep == 0:  # its precision.json is judged against truth.csv
             stamp["truth"] = record.get("truth_hash")
         key = exp / "stages" / f"{path.stem}.json"
-        if path.is_file() and key.is_file() and json.loads(key.read_text(encoding="utf-8")) == stamp:
-            return read_table(path)
+        if path.is_file() and key.is_file():
+            saved = json.loads(key.read_text(encoding="utf-8"))
+            # the same inputs, and the table's bytes as written (a table edited or damaged on disk is redone)
+            if saved.pop("sha256", None) == runfolder.file_sha256(path) and saved == stamp:
+                return read_table(path)
         detector = detector or _Detector(config, ci)
         if rep == 0:
             image = read_exr(exp / runfolder.IMAGE_EXR)
@@ -186,7 +189,7 @@ def _stage_detect(config: Config, ci: int, folder: Path, get_renderer) -> tuple[
                 precision.update(evaluate(result, truth, pitch_um, crlb_of(config)))
             precision["error"] = ""
             runfolder.write_text(exp / runfolder.PRECISION_JSON, json.dumps(precision, indent=1) + "\n")
-        runfolder.write_text(key, json.dumps(stamp) + "\n")
+        runfolder.write_text(key, json.dumps({**stamp, "sha256": runfolder.file_sha256(path)}) + "\n")
         return read_table(path)  # what a resumed run reads: the same floats either way
 
     obs = [observations([table(n, 0) for n in names])]

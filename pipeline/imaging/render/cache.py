@@ -130,7 +130,7 @@ def render_exposure_to(folder: Path, renderer: Renderer, exposure: Exposure, see
         "seconds_write": round(time.perf_counter() - t1, 3),
         "n_visible": int(res.truth["visible"].sum()),
     }
-    runfolder.write_text(folder / runfolder.RENDER_JSON, json.dumps(record, indent=2) + "\n")
+    _write_record(folder, record)
     return record
 
 
@@ -153,7 +153,7 @@ def resensor_exposure_to(folder: Path, config: Config, case_index: int, exposure
     write_exr(folder / runfolder.IMAGE_EXR, image)
     write_png(folder / runfolder.IMAGE_PNG, image)
     record.update(hash=digest, linear_file=linear_name, seconds_sensor=round(time.perf_counter() - t0, 3))
-    runfolder.write_text(folder / runfolder.RENDER_JSON, json.dumps(record, indent=2) + "\n")
+    _write_record(folder, record)
     return record
 
 
@@ -185,7 +185,7 @@ def rewrite_truth(folder: Path, config: Config, exposure: Exposure, digest: str)
     truth = truth_table(obj, exposure, plate_layout(config.test_object))
     runfolder.write_csv(folder / runfolder.TRUTH_CSV, truth_rows(truth))
     record.update(truth_hash=digest, n_visible=int(truth["visible"].sum()))
-    runfolder.write_text(folder / runfolder.RENDER_JSON, json.dumps(record, indent=2) + "\n")
+    _write_record(folder, record)
 
 
 def update_exposure(folder: Path, config: Config, case_index: int, exposure_index: int, exposure: Exposure,
@@ -210,6 +210,29 @@ def update_exposure(folder: Path, config: Config, case_index: int, exposure_inde
     render_exposure_to(folder, get_renderer(), exposure, exposure_seed(config, case_index, exposure_index), roi,
                        digest, linear_digest, truth_digest, progress)  # fmt: skip
     return "rendered"
+
+
+# The files of an exposure whose content render.json vouches for: a resume re-makes any whose bytes changed.
+_STAMPED_FILES = (runfolder.IMAGE_EXR, runfolder.LINEAR_EXR, runfolder.IMAGE_PNG, runfolder.TRUTH_CSV,
+                  runfolder.ROI_WINDOWS_CSV)  # fmt: skip
+
+
+def _write_record(folder: Path, record: dict) -> None:
+    """render.json, last: the record with the sha256 of every file of the exposure as written."""
+    record["files"] = {n: runfolder.file_sha256(folder / n) for n in _STAMPED_FILES if (folder / n).is_file()}
+    runfolder.write_text(folder / runfolder.RENDER_JSON, json.dumps(record, indent=2) + "\n")
+
+
+def _intact(folder: Path, record: dict, names: tuple[str, ...] | None = None) -> bool:
+    """Whether the files `names` (default: all the record lists) still have the bytes render.json recorded. A
+    record without file hashes (an older render) vouches for nothing."""
+    files = record.get("files")
+    if not isinstance(files, dict):
+        return False
+    for name in files if names is None else names:
+        if name not in files or runfolder.file_sha256(folder / name) != files[name]:
+            return False
+    return True
 
 
 def _record(folder: Path) -> dict | None:
@@ -241,9 +264,12 @@ def read_windows(folder: Path) -> list[tuple[int, int, int, int, int]]:
 
 
 def is_current(folder: Path, digest: str) -> bool:
+    """Whether the exposure was rendered from exactly these inputs and its files are as written (a file changed
+    on disk, even by one pixel, makes it stale)."""
     if not all((folder / n).is_file() for n in (runfolder.IMAGE_EXR, runfolder.IMAGE_PNG, runfolder.TRUTH_CSV)):
         return False
-    return (_record(folder) or {}).get("hash") == digest
+    record = _record(folder) or {}
+    return record.get("hash") == digest and _intact(folder, record)
 
 
 def has_linear(folder: Path, linear_digest: str) -> bool:
@@ -251,7 +277,10 @@ def has_linear(folder: Path, linear_digest: str) -> bool:
     record = _record(folder)
     if record is None or record.get("linear_hash") != linear_digest:
         return False
-    return (folder / linear_file(folder)).is_file() and (folder / runfolder.TRUTH_CSV).is_file()
+    name = linear_file(folder)
+    if not ((folder / name).is_file() and (folder / runfolder.TRUTH_CSV).is_file()):
+        return False
+    return _intact(folder, record, (name,))
 
 
 def realisation_image(
