@@ -73,7 +73,8 @@ EXIT_SOME_FAILED = 1
 EXIT_REFUSED = 2
 
 
-def _failures(what: str, failed: list[str]) -> int:
+def report_failures(what: str, failed: list[str]) -> int:
+    """Print each failed case or exposure ("failed <what> <line>") on stderr; the exit status that follows."""
     for line in failed:
         print(f"failed {what} {line}", file=sys.stderr)
     return EXIT_SOME_FAILED if failed else 0
@@ -104,7 +105,7 @@ def main(argv: list[str] | None = None) -> int:
 
             run_dir = detect.main(config, Path(args.out), cases=args.case, **quiet)
             print(f"wrote detections.csv per exposure, {run_dir}/detect_summary.csv and {run_dir}/detect_report.md")
-            return _failures("exposure", detect.failed_exposures(run_dir))
+            return report_failures("exposure", detect.failed_exposures(run_dir))
         elif args.stage == "orient":
             from .stages import orient
 
@@ -118,7 +119,7 @@ def main(argv: list[str] | None = None) -> int:
             run_dir = run.main(config, _run_dir(args.out, "run", args.config), args.overwrite, workers=args.workers,
                                scheduler=args.scheduler, **quiet)  # fmt: skip
             print(f"wrote {run_dir}/comparison.csv, {run_dir}/report.md and {run_dir}/report.html")
-            return _failures("case", run.failed_cases(run_dir))
+            return report_failures("case", run.failed_cases(run_dir))
     except PipelineError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_REFUSED

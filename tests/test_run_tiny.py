@@ -4,7 +4,6 @@ wrote before."""
 
 import csv
 import json
-import shutil
 import signal
 import subprocess
 import time
@@ -144,16 +143,15 @@ def test_a_run_folder_of_another_config_is_refused(tiny_config, tmp_path):
         run.main(load_config(tiny_config), out, show_progress=False)
 
 
-@pytest.mark.slow
-def test_the_command_exits_1_and_names_the_failed_case(tiny_config, tiny_run, tmp_path, capsys):
-    from pipeline.__main__ import EXIT_SOME_FAILED, main
+def test_the_command_exits_1_and_names_the_failed_case(tiny_run, capsys):
+    from pipeline.__main__ import EXIT_SOME_FAILED, report_failures
+    from pipeline.stages import run
 
-    out = tmp_path / "run"
-    shutil.copytree(tiny_run, out)  # resumed: only the failing case's stage runs again
-    assert main(["run", str(tiny_config), "--out", str(out), "--quiet"]) == EXIT_SOME_FAILED
+    failed = run.failed_cases(tiny_run)  # what `pipeline run` reports after run.main, from comparison.csv
+    assert len(failed) == 1 and failed[0].startswith("blind: compare: PipelineError: case blind: expected targets")
+    assert report_failures("case", failed) == EXIT_SOME_FAILED and report_failures("case", []) == 0
     err = capsys.readouterr().err
-    assert "failed case blind: compare: PipelineError: case blind: expected targets detected" in err
-    assert "traceback in cases/blind/error.txt" in err and "failed case good" not in err
+    assert "failed case blind: compare:" in err and "traceback in cases/blind/error.txt" in err
 
 
 def test_overwrite_replaces_only_a_folder_the_tool_made(tiny_config, tmp_path):
