@@ -4,6 +4,7 @@ wrote before."""
 
 import csv
 import json
+import shutil
 import signal
 import subprocess
 import time
@@ -152,6 +153,19 @@ def test_the_command_exits_1_and_names_the_failed_case(tiny_run, capsys):
     assert report_failures("case", failed) == EXIT_SOME_FAILED and report_failures("case", []) == 0
     err = capsys.readouterr().err
     assert "failed case blind: compare:" in err and "traceback in cases/blind/error.txt" in err
+
+
+@pytest.mark.slow
+def test_a_re_run_gives_byte_identical_results(tiny_config, tiny_run, tmp_path):
+    """Re-running a finished run reuses every render and detection table (their sha256 checked) and writes the
+    same comparison.csv and report.md, byte for byte: cached tables round-trip exactly."""
+    from pipeline.stages import run
+
+    out = tmp_path / "again"
+    shutil.copytree(tiny_run, out)
+    run.main(load_config(tiny_config), out, show_progress=False)
+    for name in ("comparison.csv", "report.md"):
+        assert (out / name).read_bytes() == (tiny_run / name).read_bytes(), name
 
 
 def test_overwrite_replaces_only_a_folder_the_tool_made(tiny_config, tmp_path):
