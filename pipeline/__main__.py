@@ -68,9 +68,11 @@ def _run_dir(out: str | None, stage: str, config_path: str) -> Path:
 
 
 # Exit codes: 0 everything finished; 1 the command finished but some cases (run) or exposures (detect) failed,
-# each named on stderr and in the run folder; 2 nothing was done (a bad config, argument or folder).
+# each named on stderr and in the run folder; 2 nothing was done (a bad config, argument or folder); 130
+# interrupted (Ctrl-C), resumable.
 EXIT_SOME_FAILED = 1
 EXIT_REFUSED = 2
+EXIT_INTERRUPTED = 130  # the shell's 128 + SIGINT
 
 
 def report_failures(what: str, failed: list[str]) -> int:
@@ -123,6 +125,10 @@ def main(argv: list[str] | None = None) -> int:
     except PipelineError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_REFUSED
+    except KeyboardInterrupt:  # Ctrl-C: finished renders, tables and stamps are on disk, written atomically
+        print("interrupted: what finished is kept in the run folder; the same command with the same --out resumes",
+              file=sys.stderr)  # fmt: skip
+        return EXIT_INTERRUPTED
     except OSError as exc:  # a read-only folder, a full disk: every write is atomic, so earlier files are intact
         where = exc.filename if exc.filename is not None else "the run folder"
         print(f"error: {where}: expected to write the run there, found {exc.strerror or exc}; fix: choose a "

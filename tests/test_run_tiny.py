@@ -60,7 +60,8 @@ def _alive(pids: set[int]) -> set[int]:
 
 
 @pytest.mark.slow
-def test_sigterm_stops_the_workers_too(tmp_path):
+@pytest.mark.parametrize("stop", [signal.SIGTERM, signal.SIGINT], ids=["SIGTERM", "SIGINT"])
+def test_a_stopped_run_stops_its_workers_too(tmp_path, stop):
     config = tmp_path / "tiny.yaml"
     config.write_text(yaml.safe_dump(TINY))
     out = tmp_path / "run"
@@ -72,8 +73,12 @@ def test_sigterm_stops_the_workers_too(tmp_path):
         time.sleep(0.1)
     workers = _children(proc.pid)
     assert proc.poll() is None and workers, "the run should be busy in its workers"
-    proc.send_signal(signal.SIGTERM)
+    proc.send_signal(stop)
     assert proc.wait(timeout=30) != 0
+    if stop == signal.SIGINT:  # Ctrl-C: one line saying how to resume, no traceback, the shell's status 130
+        err = proc.stderr.read().decode()
+        assert proc.returncode == 130 and "the same command with the same --out resumes" in err, err[-2000:]
+        assert "Traceback" not in err, err[-2000:]
     deadline = time.time() + 10
     while _alive(workers) and time.time() < deadline:
         time.sleep(0.2)
