@@ -4,6 +4,7 @@ wrote before."""
 
 import csv
 import json
+import os
 import shutil
 import signal
 import subprocess
@@ -65,16 +66,23 @@ def test_a_stopped_run_stops_its_workers_too(tmp_path, stop):
     config = tmp_path / "tiny.yaml"
     config.write_text(yaml.safe_dump(TINY))
     out = tmp_path / "run"
+    # SIGINT as a terminal's Ctrl-C delivers it: pytest-xdist's workers ignore SIGINT, and an ignored signal is
+    # inherited, so the child gets the default disposition back before it starts
     proc = subprocess.Popen(run_command(config, out, "--workers", "2"), cwd=REPO, stdout=subprocess.DEVNULL,
-                            stderr=subprocess.PIPE)  # fmt: skip
-    deadline = time.time() + 120
-    workers: set[int] = set()
-    while proc.poll() is None and time.time() < deadline and not (out / "cases" / "good" / "stages").is_dir():
-        time.sleep(0.1)
-    workers = _children(proc.pid)
-    assert proc.poll() is None and workers, "the run should be busy in its workers"
-    proc.send_signal(stop)
-    assert proc.wait(timeout=30) != 0
+                            stderr=subprocess.PIPE, start_new_session=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))  # fmt: skip
+    try:
+        deadline = time.time() + 120
+        while proc.poll() is None and time.time() < deadline and not (out / "cases" / "good" / "stages").is_dir():
+            time.sleep(0.1)
+        workers = _children(proc.pid)
+        assert proc.poll() is None and workers, "the run should be busy in its workers"
+        proc.send_signal(stop)
+        assert proc.wait(timeout=30) != 0
+    finally:
+        if proc.poll() is None:  # a failed assertion must not leave the run going through the rest of the suite
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
     if stop == signal.SIGINT:  # Ctrl-C: one line saying how to resume, no traceback, the shell's status 130
         err = proc.stderr.read().decode()
         assert proc.returncode == 130 and "the same command with the same --out resumes" in err, err[-2000:]
