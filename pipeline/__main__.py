@@ -8,7 +8,7 @@ from pathlib import Path
 
 from . import runfolder
 from .config import load_config
-from .errors import PipelineError
+from .errors import CasesFailed, PipelineError
 
 
 def _version() -> str:
@@ -67,7 +67,7 @@ def _run_dir(out: str | None, stage: str, config_path: str) -> Path:
     return Path(out) if out is not None else runfolder.default_run_dir(f"{stage}-{Path(config_path).stem}")
 
 
-# Exit codes: 0 everything finished; 1 the command finished but some cases (run) or exposures (detect) failed,
+# Exit codes: 0 everything finished; 1 the command finished but some cases (run, orient) or exposures (detect) failed,
 # each named on stderr and in the run folder; 2 nothing was done (a bad config, argument or folder); 130
 # interrupted (Ctrl-C), resumable.
 EXIT_SOME_FAILED = 1
@@ -122,6 +122,8 @@ def main(argv: list[str] | None = None) -> int:
                                scheduler=args.scheduler, **quiet)  # fmt: skip
             print(f"wrote {run_dir}/comparison.csv, {run_dir}/report.md and {run_dir}/report.html")
             return report_failures("case", run.failed_cases(run_dir))
+    except CasesFailed as exc:  # the stage went through every case; these failed
+        return report_failures("case", exc.failures)
     except PipelineError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_REFUSED

@@ -23,3 +23,12 @@ class DetectError(PipelineError):
 
 class AdjustmentError(PipelineError):
     """An adjustment (orientation, similarity, accuracy model) given too few, degenerate or non-finite data."""
+
+
+class CasesFailed(PipelineError):
+    """A stage that went through every case, some of which failed: `failures` holds one line per failed case
+    ("name: error"). The command line names each and exits 1, like a run with failed cases."""
+
+    def __init__(self, stage: str, failures: list[str]):
+        super().__init__(f"{stage}: " + "; ".join(f"case {line}" for line in failures))
+        self.failures = failures

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from pipeline.config import parse_config
-from pipeline.errors import PipelineError
+from pipeline.errors import CasesFailed
 from pipeline.stages import orient, run
 
 from .run_helpers import read_rows
@@ -125,5 +125,7 @@ def test_a_re_run_reads_the_orientation_back(oriented_run):
     assert json.loads((out / "cases" / "conv" / "stages" / "orient.json").read_text())["reused"] is False
     for name, data in before.items():
         assert (out / "cases" / "conv" / name).read_bytes() == data, name
-    with pytest.raises(PipelineError, match=r"case blind: .*expected every control target measured"):
+    with pytest.raises(CasesFailed, match=r"case blind: .*expected every control target measured") as failed:
         orient.main(parse_config(TINY_ORIENT), out, show_progress=False)
+    # the other case went on; the command line names the failed one and exits 1 (pipeline/__main__.py)
+    assert len(failed.value.failures) == 1 and failed.value.failures[0].startswith("blind: ")

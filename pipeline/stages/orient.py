@@ -26,7 +26,7 @@ from ..camera.exposure import case_exposures
 from ..compare.modes import comparator_observations
 from ..compare.orientation import OrientationSummary, comparator_orientation, evaluate_orientation
 from ..config import Config
-from ..errors import PipelineError
+from ..errors import CasesFailed, PipelineError
 from ..imaging.render import cache
 from ..testfield.grid import build_test_object
 from .observations import observations, read_table
@@ -140,7 +140,7 @@ def main(config: Config, run_dir: Path, overwrite: bool = False, *, cases: list[
          show_progress: bool = True) -> Path:  # fmt: skip
     """Orient every case with `orientation: photos` of a run folder from its detections (`pipeline run` or
     `pipeline detect` first) and stamp it; cases whose stamp's key is current are read back unless overwrite. A
-    case that fails is reported and the others go on; then a PipelineError lists the failures. Returns the
+    case that fails is reported and the others go on; then CasesFailed lists the failures. Returns the
     folder. (`pipeline run` does the same per case between detect and compare, and reports it.)"""
     run_dir = Path(run_dir)
     names = [c.name for c in config.cases]
@@ -157,11 +157,11 @@ def main(config: Config, run_dir: Path, overwrite: bool = False, *, cases: list[
         try:
             _, extra = orient_case(config, ci, folder, obj, overwrite)
         except PipelineError as exc:  # a case not detected yet, or one that cannot be oriented
-            failed.append(f"case {case.name}: {type(exc).__name__}: {exc}")
+            failed.append(f"{case.name}: {type(exc).__name__}: {exc}")
             continue
         runfolder.write_text(_stamp_path(folder), json.dumps({"seconds": time.perf_counter() - t0, **extra}) + "\n")
         if show_progress:
             print(f"case {case.name}: {'read back' if extra['reused'] else 'oriented'}")
-    if failed:
-        raise PipelineError("orient: " + "; ".join(failed))
+    if failed:  # the other cases are oriented and on disk
+        raise CasesFailed("orient", failed)
     return run_dir
