@@ -98,7 +98,7 @@ class AxisRange(_Model):
     def _ordered(self) -> AxisRange:
         if self.stop < self.start:
             raise ValueError(f"expected stop >= start, found start={self.start}, stop={self.stop}")
-        n = math.floor((self.stop - self.start) / self.step + 1e-9) + 1
+        n = self.count()
         if n > MAX_GRID_VALUES:
             raise ValueError(
                 f"expected at most {MAX_GRID_VALUES} grid values along an axis, found {n} (start {self.start}, "
@@ -106,10 +106,13 @@ class AxisRange(_Model):
             )
         return self
 
+    def count(self) -> int:
+        """How many grid values the range holds (stop included when it falls on the grid, to 1e-9 steps)."""
+        return int(math.floor((self.stop - self.start) / self.step + 1e-9)) + 1
+
     def values(self) -> np.ndarray:
         """(n,) the grid values start, start + step, ..., up to and including stop."""
-        n = int(math.floor((self.stop - self.start) / self.step + 1e-9)) + 1
-        return self.start + self.step * np.arange(n)
+        return self.start + self.step * np.arange(self.count())
 
 
 class TestObjectConfig(_Model):

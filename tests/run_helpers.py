@@ -2,15 +2,16 @@
 
 from __future__ import annotations
 
-import csv
 import sys
 from pathlib import Path
 
+from pipeline import runfolder
+
 
 def read_rows(path: Path) -> list[dict[str, str]]:
-    """The rows of a CSV file written by the pipeline, as dicts of strings."""
-    with open(path, newline="") as fh:
-        return list(csv.DictReader(fh))
+    """The rows of a CSV file written by the pipeline (runfolder.read_csv), which the test expects to exist."""
+    assert path.is_file(), f"{path} was not written"
+    return runfolder.read_csv(path)
 
 
 def run_command(config: Path, out: Path, *extra: str) -> list[str]:

@@ -257,9 +257,10 @@ def _orient(film, cov_film, camera1, camera2, truth, ctrl, control_m, sigma_c) -
     )  # fmt: skip
 
 
-def _judged(draws: list[_Draw]):
-    """(rigorous plan, rigorous height, Hallert plan, Hallert height, rigorous joint p, verdict) pooled over
-    independent draws."""
+def _judged(draws: list[_Draw]) -> dict[str, object]:
+    """The check-point statistics pooled over independent draws, keyed by the field names OrientationSummary and
+    ComparatorCheck share: rigorous_plan, rigorous_height, hallert_plan, hallert_height, rigorous_p_joint,
+    rigorous_verdict."""
     rig = [_statistic([d.rigorous[q][0] for d in draws], [d.rigorous[q][1] for d in draws]) for q in range(2)]
     hal = [_statistic([d.hallert[q][0] for d in draws], [d.hallert[q][1] for d in draws],
                       [d.hallert[q][2] for d in draws]) for q in range(2)]  # fmt: skip
@@ -269,7 +270,9 @@ def _judged(draws: list[_Draw]):
     measured = np.array([s.measured_mm for s in rig]) * 1e-3
     joint = judge(measured, np.array([s.predicted_mm * 1e-3 for s in rig]), np.array([s.nu for s in rig]),
                   corr_ss=corr)  # fmt: skip
-    return rig[0], rig[1], hal[0], hal[1], joint.p_joint, _verdict(joint.ratio, joint.joint_lo, joint.joint_hi)
+    return {"rigorous_plan": rig[0], "rigorous_height": rig[1], "hallert_plan": hal[0], "hallert_height": hal[1],
+            "rigorous_p_joint": joint.p_joint,
+            "rigorous_verdict": _verdict(joint.ratio, joint.joint_lo, joint.joint_hi)}  # fmt: skip
 
 
 def _control(orientation: OrientationConfig, ids, truth, n_targets: int, what: str, seed: int):
@@ -326,10 +329,7 @@ def comparator_orientation(
                                    draw_control_seed(orientation.control_noise_seed, k))  # fmt: skip
         draws.append(_orient(np.asarray(film, dtype=float), np.asarray(cov, dtype=float), camera1, camera2, truth,
                              ctrl, control_m, sigma_c))  # fmt: skip
-    rig_plan, rig_height, hal_plan, hal_height, p_joint, verdict = _judged(draws)
-    return ComparatorCheck(repetitions=len(draws), sigma_um=float(sigma_um), rigorous_plan=rig_plan,
-                           rigorous_height=rig_height, hallert_plan=hal_plan, hallert_height=hal_height,
-                           rigorous_p_joint=p_joint, rigorous_verdict=verdict)  # fmt: skip
+    return ComparatorCheck(repetitions=len(draws), sigma_um=float(sigma_um), **_judged(draws))
 
 
 def evaluate_orientation(
@@ -357,7 +357,6 @@ def evaluate_orientation(
     chk = ~ctrl
     d = _orient(np.asarray(film_mm, dtype=float), cov_film, camera1, camera2, truth, ctrl, control_m,
                 orientation.control_sigma_mm * 1e-3)  # fmt: skip
-    rig_plan, rig_height, hal_plan, hal_height, p_joint, verdict = _judged([d])
     summary = OrientationSummary(
         control_ids=tuple(int(t) for t in ids[ctrl]),
         n_control=int(ctrl.sum()),
@@ -373,12 +372,7 @@ def evaluate_orientation(
         height_redundancy=d.height_redundancy,
         pointing_plan_mm=_rms(d.i_plan_m[chk]) * 1e3,
         pointing_height_mm=_rms(d.i_height_m[chk]) * 1e3,
-        rigorous_plan=rig_plan,
-        rigorous_height=rig_height,
-        hallert_plan=hal_plan,
-        hallert_height=hal_height,
-        rigorous_p_joint=p_joint,
-        rigorous_verdict=verdict,
+        **_judged([d]),
     )
     err, hallert_err, sigma = d.err_m, d.hallert_err_m, d.sigma_m
     m_plan, m_height, i_plan, i_height = d.m_plan_m, d.m_height_m, d.i_plan_m, d.i_height_m

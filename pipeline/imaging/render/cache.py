@@ -144,16 +144,18 @@ def resensor_exposure_to(folder: Path, config: Config, case_index: int, exposure
     t0 = time.perf_counter()
     sensor_cfg = config.render.sensor
     image = linear
+    written = (runfolder.IMAGE_EXR, runfolder.IMAGE_PNG)
     if not sensor_cfg.is_identity:
         noise_seed = split_seed(exposure_seed(config, case_index, exposure_index))[1]
         image = sensor.sensor_image(linear, sensor_cfg, np.random.default_rng(noise_seed), read_windows(folder))
         if linear_name == runfolder.IMAGE_EXR:  # the linear image was the image itself: keep it before replacing that
             write_exr(folder / runfolder.LINEAR_EXR, linear)
             linear_name = runfolder.LINEAR_EXR
+            written += (runfolder.LINEAR_EXR,)
     write_exr(folder / runfolder.IMAGE_EXR, image)
     write_png(folder / runfolder.IMAGE_PNG, image)
     record.update(hash=digest, linear_file=linear_name, seconds_sensor=round(time.perf_counter() - t0, 3))
-    _write_record(folder, record)
+    _write_record(folder, record, written)
     return record
 
 
@@ -185,7 +187,7 @@ def rewrite_truth(folder: Path, config: Config, exposure: Exposure, digest: str)
     truth = truth_table(obj, exposure, plate_layout(config.test_object))
     runfolder.write_csv(folder / runfolder.TRUTH_CSV, truth_rows(truth))
     record.update(truth_hash=digest, n_visible=int(truth["visible"].sum()))
-    _write_record(folder, record)
+    _write_record(folder, record, (runfolder.TRUTH_CSV,))
 
 
 def update_exposure(folder: Path, config: Config, case_index: int, exposure_index: int, exposure: Exposure,
@@ -217,9 +219,17 @@ _STAMPED_FILES = (runfolder.IMAGE_EXR, runfolder.LINEAR_EXR, runfolder.IMAGE_PNG
                   runfolder.ROI_WINDOWS_CSV)  # fmt: skip
 
 
-def _write_record(folder: Path, record: dict) -> None:
-    """render.json, last: the record with the sha256 of every file of the exposure as written."""
-    record["files"] = {n: runfolder.file_sha256(folder / n) for n in _STAMPED_FILES if (folder / n).is_file()}
+def _write_record(folder: Path, record: dict, written: tuple[str, ...] = _STAMPED_FILES) -> None:
+    """render.json, last: the record with the sha256 of the exposure's files. Those in `written` are hashed as
+    they now are; the others keep the hash the record holds (checked by is_current or has_linear just before,
+    so a sensor or truth update does not read gigabytes of unchanged renders again)."""
+    files = dict(record.get("files", {}))
+    for name in written:
+        if (folder / name).is_file():
+            files[name] = runfolder.file_sha256(folder / name)
+        else:
+            files.pop(name, None)
+    record["files"] = {n: files[n] for n in _STAMPED_FILES if n in files}
     runfolder.write_text(folder / runfolder.RENDER_JSON, json.dumps(record, indent=2) + "\n")
 
 
