@@ -375,3 +375,32 @@ def test_three_corners_still_predict_the_disc_when_one_corner_is_moved(layout):
     assert np.hypot(*(c_h - centre)) > 1.0  # the homography's disc moves
     c_3, m_3 = markers.leave_one_out_discs(moved, layout)[1]  # the moved corner left out
     assert np.allclose(c_3, centre, atol=1e-9) and np.allclose(m_3, m, atol=1e-9)
+
+
+def _weighted_final_fit_errors(radius_px: float, subpixels: int, n: int = 12) -> np.ndarray:
+    """Centre errors (n, 2) px of the disc fit on exact-coverage discs (no noise) at random sub-pixel phases,
+    weighted as under a photon-noise sensor (white 20,000 e-, read noise 10 e-): the near-black pixels the rim
+    barely covers carry the most weight, and those are where a straight-edge model errs most."""
+    rng = np.random.default_rng(11)
+    size = int(2 * radius_px + 24)
+    settings = DetectSettings(edge_subpixels=subpixels, weighted=False)
+    out = []
+    for _ in range(n):
+        centre = size / 2 + rng.uniform(-0.5, 0.5, 2)
+        image = synthetic.exact_disc_image((size, size), tuple(centre), radius_px)
+        fit = disc_fit.fit_disc(image, centre + [0.1, -0.1], np.eye(2) * radius_px * 1.01, settings, 8.0, 0.0, 1.0)
+        weight = 1.0 / np.sqrt(np.clip(fit.band.val, 0, None) / 20000 + 2.6e-7)
+        res = disc_fit._lm(disc_fit._CachedModel(fit.band, weight, 0.0, subpixels), fit.params[:7])
+        assert res.success
+        out.append(res.x[:2] - centre)
+    return np.array(out)
+
+
+@pytest.mark.parametrize("radius_px", [15.0, 39.0])
+def test_the_final_fit_follows_the_rims_curvature_inside_the_pixels(radius_px):
+    """The straight-edge pixel profile leaves a phase-dependent centre error: measured 1.5-2.2e-4 px RMS at 15 px
+    and 3-4.6e-5 px at 39 px under sensor weights, 0.1-0.5 of a centre sigma at high signal. The final fit on
+    3 x 3 sub-pixels of the edge pixels leaves 3-8e-6 px (benchmarks/bench_curvature.py)."""
+    straight = np.sqrt(np.mean(_weighted_final_fit_errors(radius_px, 1) ** 2))
+    curved = np.sqrt(np.mean(_weighted_final_fit_errors(radius_px, 3) ** 2))
+    assert straight > 2e-5 and curved < 1.5e-5 and curved < straight / 4, (straight, curved)

@@ -86,13 +86,45 @@ def pixel_edge_profile(d: np.ndarray, nx: np.ndarray, ny: np.ndarray, sigma: flo
     return _profile_terms(d, nx, ny, sigma, derivatives=False)[0]
 
 
-def disc_model(params: np.ndarray, u: np.ndarray, v: np.ndarray, jt: np.ndarray | None = None) -> np.ndarray:
+def disc_model(params: np.ndarray, u: np.ndarray, v: np.ndarray, jt: np.ndarray | None = None,
+               subpixels: int = 1) -> np.ndarray:  # fmt: skip
     """Pixel values (N,) of a disc of contrast `a` on background `b` whose edge is blurred by a Gaussian of
-    sigma `w` px and integrated over each pixel's area (straight-edge approximation of the curved rim, error
-    of order 1 / (24 rho) in the radius, none in the centre). params (8,) = (cu, cv, m11, m12, m22, b, a, w)."""
+    sigma `w` px and integrated over each pixel's area. params (8,) = (cu, cv, m11, m12, m22, b, a, w).
+    subpixels k > 1: the pixels the edge crosses are integrated as k x k sub-pixels (`_edge_pixels`)."""
     d, _, nx, ny = _edge_geometry(params, u, v, jt)
     sigma = math.sqrt(params[7] * params[7] + 1e-6)
-    return params[5] + params[6] * pixel_edge_profile(d, nx, ny, sigma)
+    prof = pixel_edge_profile(d, nx, ny, sigma)
+    edge, su, sv = _edge_pixels(d, sigma, u, v, jt, subpixels)
+    if len(edge):
+        ds, _, nxs, nys = _edge_geometry(params, su, sv, jt)
+        k = subpixels
+        prof[edge] = pixel_edge_profile(ds * k, nxs, nys, sigma * k).reshape(len(edge), -1).mean(axis=1)
+    return params[5] + params[6] * prof
+
+
+# The straight-edge profile misses the rim's curvature inside a pixel: the sliver between chord and arc, ~1 / (8 rho)
+# px deep. Over the rim it cancels in the centre only on average; per disc (its sub-pixel phase) it left up to
+# 5e-5 px, 0.1-0.15 of a 24 MP frame's centre sigma, once the noise weights hand the barely covered, near-black
+# pixels most of the weight (exact-coverage discs of 39 px radius; docs/detect.md). A pixel split into k x k
+# squares, each with its own distance to the ellipse, leaves ~1 / k^2 of that error (k = 3: 3e-6 px at 39 px,
+# 8e-6 px at 15 px, from 5e-5 and 2e-4). A disc's final fit uses it (DetectSettings.edge_subpixels; 9 x the model's
+# cost on the edge pixels); the fits that find the band and the edge width do not need it.
+
+
+def _edge_pixels(d: np.ndarray, sigma: float, u: np.ndarray, v: np.ndarray, jt: np.ndarray | None, k: int):
+    """The pixels whose value the curvature can change (the blurred edge passes within them: |d| < 0.75 +
+    3 sigma; beyond, the profile's curvature term is below 1e-3 of its peak) and the centres (E * k^2,) of their
+    k x k sub-pixels in the fit's coordinates (a sensor sub-pixel offset o moves them by J o, jt = J^T)."""
+    if k <= 1:
+        return np.zeros(0, dtype=int), u[:0], v[:0]
+    edge = np.flatnonzero(np.abs(d) < 0.75 + 3.0 * sigma)
+    if not len(edge):
+        return edge[:0], u[:0], v[:0]
+    t = (np.arange(k) + 0.5) / k - 0.5
+    off = np.stack(np.meshgrid(t, t, indexing="xy"), axis=-1).reshape(-1, 2)  # (k^2, 2) sensor pixels
+    if jt is not None:
+        off = off @ jt
+    return edge, (u[edge, None] + off[None, :, 0]).ravel(), (v[edge, None] + off[None, :, 1]).ravel()
 
 
 _UNIT_M = np.array([[[1.0, 0.0], [0.0, 0.0]], [[0.0, 1.0], [1.0, 0.0]], [[0.0, 0.0], [0.0, 1.0]]])
@@ -142,7 +174,7 @@ def _edge_geometry_jacobian(params: np.ndarray, u: np.ndarray, v: np.ndarray, jt
 
 
 def disc_model_jacobian(
-    params: np.ndarray, u: np.ndarray, v: np.ndarray, jt: np.ndarray | None = None
+    params: np.ndarray, u: np.ndarray, v: np.ndarray, jt: np.ndarray | None = None, subpixels: int = 1
 ) -> tuple[np.ndarray, np.ndarray]:
     """disc_model (N,) and its exact Jacobian (N, 8) in params. Analytic rather than finite differences: the
     fit's cost was 8 model evaluations per Jacobian, 90 % of the detection time."""
@@ -150,9 +182,20 @@ def disc_model_jacobian(
     w = params[7]
     sigma = math.sqrt(w * w + 1e-6)
     prof, (p_d, p_a, p_b, p_s) = _profile_terms(d, nx, ny, sigma, derivatives=True)
+    geo = p_d * jd + p_a * jx + p_b * jy  # (5, N) d prof / d (cu, cv, m11, m12, m22)
+    edge, su, sv = _edge_pixels(d, sigma, u, v, jt, subpixels)
+    if len(edge):
+        # a sub-pixel of side 1/k is a unit pixel at k times the distance and the blur: P_k(d) = P(k d, k sigma)
+        k = subpixels
+        ds, nxs, nys, jds, jxs, jys = _edge_geometry_jacobian(params, su, sv, jt)
+        sub, (q_d, q_a, q_b, q_s) = _profile_terms(ds * k, nxs, nys, sigma * k, derivatives=True)
+        n_edge = len(edge)
+        prof[edge] = sub.reshape(n_edge, -1).mean(axis=1)
+        geo[:, edge] = (k * q_d * jds + q_a * jxs + q_b * jys).reshape(5, n_edge, -1).mean(axis=2)
+        p_s[edge] = (k * q_s).reshape(n_edge, -1).mean(axis=1)
     jac = np.empty((8, len(u)))
     contrast = params[6]
-    jac[:5] = contrast * (p_d * jd + p_a * jx + p_b * jy)
+    jac[:5] = contrast * geo
     jac[5] = 1.0
     jac[6] = prof
     jac[7] = contrast * p_s * (w / sigma)
@@ -228,8 +271,10 @@ class _CachedModel:
     """(Weighted) residual and Jacobian of disc_model for least_squares, computed together: LM asks for the
     Jacobian at the point whose residual it has just accepted, and most trial points are accepted."""
 
-    def __init__(self, band: Band, weight: np.ndarray | None = None, edge_width_px: float | None = None):
+    def __init__(self, band: Band, weight: np.ndarray | None = None, edge_width_px: float | None = None,
+                 subpixels: int = 1):  # fmt: skip
         self.u, self.v, self.val, self.jt = band.u, band.v, band.val, band.jt
+        self.subpixels = subpixels
         val = band.val
         self.weight = np.ones_like(val) if weight is None else weight
         # a known edge width: the parameters are the first seven, the eighth held at it
@@ -242,7 +287,7 @@ class _CachedModel:
         return params if self.edge_width_px is None else np.append(params, self.edge_width_px)
 
     def residual(self, params: np.ndarray) -> np.ndarray:
-        f, jac = disc_model_jacobian(self.full(params), self.u, self.v, self.jt)
+        f, jac = disc_model_jacobian(self.full(params), self.u, self.v, self.jt, self.subpixels)
         if self.edge_width_px is not None:
             jac = jac[:, :7]
         self._jac = jac * self.weight[:, None]
@@ -339,8 +384,15 @@ def fit_disc(
         # restart the edge width where the first fit started: near zero (unblurred renders) the model's
         # derivative in it vanishes and LM can stall in a shallow minimum (measured: 0.012 vs 0.007 px)
         params[7] = max(params[7], 0.5)
-    fit = _finish(params, pix, np.ones_like(val), bool(res.success), settings)
-    return refit_weighted(fit, settings) if settings.weighted and refit else fit
+    if settings.weighted:
+        fit = _finish(params, pix, np.ones_like(val), bool(res.success), settings)
+        return refit_weighted(fit, settings) if refit else fit
+    # unweighted, this is the disc's final fit: polished with the rim's curvature inside the edge pixels
+    polish = _lm(_CachedModel(pix, subpixels=settings.edge_subpixels), params)
+    params = polish.x
+    params[7] = abs(params[7])
+    return _finish(params, pix, np.ones_like(val), bool(res.success and polish.success), settings,
+                   subpixels=settings.edge_subpixels)  # fmt: skip
 
 
 def refit_weighted(fit: DiscFit, settings: DetectSettings, edge_width_px: float | None = None) -> DiscFit:
@@ -350,21 +402,22 @@ def refit_weighted(fit: DiscFit, settings: DetectSettings, edge_width_px: float 
     fails."""
     band, params = fit.band, fit.params
     weight = 1.0 / _noise_sd(params, disc_model(params, band.u, band.v, band.jt), band.val)
-    model = _CachedModel(band, weight, edge_width_px)
+    model = _CachedModel(band, weight, edge_width_px, settings.edge_subpixels)
     res = _lm(model, params if edge_width_px is None else params[:7])
     if not res.success:
         return fit
     params = model.full(res.x)
     params[7] = abs(params[7])
-    return _finish(params, band, weight, True, settings, fixed_edge=edge_width_px is not None)
+    return _finish(params, band, weight, True, settings, fixed_edge=edge_width_px is not None,
+                   subpixels=settings.edge_subpixels)  # fmt: skip
 
 
 def _finish(params: np.ndarray, band: Band, weight: np.ndarray, converged: bool, settings: DetectSettings,
-            fixed_edge: bool = False) -> DiscFit:  # fmt: skip
-    """DiscFit of the parameters fitted on `band` with `weight`: residuals, the sandwich covariance (the edge
-    width's row and column zero when it was held) and the per-sector residuals."""
+            fixed_edge: bool = False, subpixels: int = 1) -> DiscFit:  # fmt: skip
+    """DiscFit of the parameters fitted on `band` with `weight` (the model at `subpixels`): residuals, the
+    sandwich covariance (the edge width's row and column zero when it was held) and the per-sector residuals."""
     u, v, val, jt = band.u, band.v, band.val, band.jt
-    model, jac = disc_model_jacobian(params, u, v, jt)
+    model, jac = disc_model_jacobian(params, u, v, jt, subpixels)
     n_free = 7 if fixed_edge else 8
     jac = jac[:, :n_free]
     resid = model - val

@@ -32,6 +32,9 @@ class DetectSettings:
     # the weighted refit holds the image's median edge width when its discs' widths spread by at most this (px);
     # a lens whose blur changes across the frame more than this keeps one width per disc
     pooled_edge_spread_px: float = 0.1
+    # a disc's final fit integrates the pixels its edge crosses as k x k sub-pixels, so that the model follows the
+    # rim's curvature inside them (disc_fit._edge_pixels): 1 is the straight-edge model
+    edge_subpixels: int = 3
 
     @property
     def edge_margin_px(self) -> float:

@@ -187,6 +187,44 @@ def synthetic_image(
     return image.astype(np.float32)
 
 
+_GL_NODES, _GL_WEIGHTS = np.polynomial.legendre.leggauss(16)
+
+
+def _column_coverage(cx: float, cy: float, r: float, i: int, j: int) -> float:
+    """Exact area of the unit pixel centred at (i, j) inside the circle (centre (cx, cy), radius r): the covered
+    height of each column x is smooth between the kinks where the circle meets the pixel's rows or ends, so a
+    16-point Gauss-Legendre rule between consecutive kinks integrates it to rounding."""
+    x0, x1, y0, y1 = i - 0.5, i + 0.5, j - 0.5, j + 0.5
+    kinks = [x0, x1, cx - r, cx + r]
+    for y in (y0, y1):
+        h2 = r * r - (y - cy) ** 2
+        if h2 > 0:
+            kinks += [cx - np.sqrt(h2), cx + np.sqrt(h2)]
+    kinks = sorted(k for k in kinks if x0 <= k <= x1)
+    area = 0.0
+    for a, b in zip(kinks[:-1], kinks[1:]):
+        if b > a:
+            x = 0.5 * (b - a) * _GL_NODES + 0.5 * (a + b)
+            h = np.sqrt(np.clip(r * r - (x - cx) ** 2, 0.0, None))
+            cover = np.clip(np.minimum(cy + h, y1) - np.maximum(cy - h, y0), 0.0, None)
+            area += 0.5 * (b - a) * float(_GL_WEIGHTS @ cover)
+    return area
+
+
+def exact_disc_image(shape: tuple[int, int], centre_px: tuple[float, float], radius_px: float) -> np.ndarray:
+    """(H, W) float64 image of one white disc (1.0) on black (0.0), each pixel its exact covered area (to ~1e-15;
+    pixel centres at integers). Slower than `draw_plate` (a Python loop over the ~2 pi r rim pixels) but free of
+    its supersampling error (1e-3 of a pixel per edge pixel), which is what a test of the fit model at 1e-6 px
+    needs."""
+    h, w = shape
+    jj, ii = np.mgrid[0:h, 0:w]
+    dist = np.hypot(ii - centre_px[0], jj - centre_px[1]) - radius_px
+    image = (dist < 0).astype(np.float64)
+    for j, i in np.argwhere(np.abs(dist) <= 0.75):  # a pixel's corners lie within sqrt(2) / 2 of its centre
+        image[j, i] = _column_coverage(centre_px[0], centre_px[1], radius_px, int(i), int(j))
+    return image
+
+
 def grid_of_plates(
     layout: PlateLayout,
     ids: list[int],
