@@ -13,13 +13,23 @@ from __future__ import annotations
 import math
 import re
 from pathlib import Path
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from .camera.frames import cam_from_object
+from .config_camera import (
+    CAMERA_PRESETS,
+    MAX_FORMAT_MM,
+    CameraConfig,
+    check_distortion,
+    check_image_size,
+    expand_presets,
+)
+from .config_camera import Distortion as Distortion  # re-exported: the config's names stay importable from here
 from .config_file import read_config_yaml
+from .config_geometry import check_planes_in_front
 from .config_orientation import OrientationConfig, check_control
 from .errors import ConfigError
 
@@ -27,6 +37,20 @@ AXES = ("X", "Y", "Z")
 # Targets along one grid axis: 24 m at 1 cm spacing is 2,401; more is a mistake in stop or step, and would build
 # millions of targets before anything else failed.
 MAX_GRID_VALUES = 10_000
+# Targets of the whole test object: each carries its own ArUco code, and the dictionary of scenes/three_plane.yaml
+# (DICT_5X5_1000) has 1,000, so a larger object could be neither rendered nor identified; predict's occlusion test
+# (every target against every plate of the other planes) would also grow with its square.
+MAX_TARGETS = 1_000
+# Target planes: the paper has 3; occlusion is tested plane against plane.
+MAX_PLANES = 20
+# Object coordinates (m): 10,000 km is no close-range layout, and keeps every product of coordinates finite.
+MAX_COORDINATE_M = 1e7
+# An image sigma (um) beyond 1 mm is a unit mistake.
+MAX_SIGMA_UM = 1_000.0
+Coordinate = Annotated[float, Field(ge=-MAX_COORDINATE_M, le=MAX_COORDINATE_M)]
+Angle = Annotated[float, Field(ge=-360, le=360)]
+Count = Annotated[int, Field(ge=0)]
+Sigma = Annotated[float, Field(gt=0, le=1e6)]  # a published standard deviation (mm): > 0 (ratios divide by it)
 # The shortest base between a case's two stations (1 mm): shorter is a repeated station, not a stereo pair.
 MIN_BASE_M = 1e-3
 # A case name is one folder name (cases/<name>): no separators, no "." or "..", not hidden, not too long.
@@ -44,64 +68,22 @@ class _Model(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
 
-class Distortion(_Model):
-    """Brown–Conrady lens distortion on film coordinates in mm from the principal point (radial k1 mm^-2, k2
-    mm^-4, k3 mm^-6; decentring p1, p2 mm^-1) and the affinity b1, b2 (camera/model.py gives the equations).
-
-    The render stage images through it; the detector removes it, so adjustments and predictions work in ideal
-    (pinhole) film coordinates.
-    """
-
-    k1: float = 0.0
-    k2: float = 0.0
-    k3: float = 0.0
-    p1: float = 0.0
-    p2: float = 0.0
-    b1: float = 0.0
-    b2: float = 0.0
-
-
-class CameraConfig(_Model):
-    """A metric camera: interior orientation and sensor sampling."""
-
-    name: str
-    principal_distance_mm: float = Field(gt=0)
-    format_mm: tuple[float, float]
-    pixel_pitch_um: float = Field(default=10.0, gt=0)
-    principal_point_mm: tuple[float, float] = (0.0, 0.0)
-    distortion: Distortion = Distortion()
-
-    @field_validator("format_mm")
-    @classmethod
-    def _positive_format(cls, v: tuple[float, float]) -> tuple[float, float]:
-        if min(v) <= 0:
-            raise ValueError("expected a positive width and height in mm, e.g. [80, 60]")
-        return v
-
-
-CAMERA_PRESETS: dict[str, dict[str, Any]] = {
-    # Wild C-120 stereometric camera (fixed 1.2 m base), as described in the source paper.
-    "C-120": {"principal_distance_mm": 64.0, "format_mm": (80.0, 60.0)},
-    # Wild P-31 metric camera.
-    "P-31": {"principal_distance_mm": 100.0, "format_mm": (117.0, 90.0)},
-}
-
-
 class AxisRange(_Model):
     """An inclusive, evenly spaced coordinate range in metres."""
 
-    start: float
-    stop: float
+    start: Coordinate
+    stop: Coordinate
     step: float = Field(gt=0)
 
     @model_validator(mode="after")
     def _ordered(self) -> AxisRange:
         if self.stop < self.start:
             raise ValueError(f"expected stop >= start, found start={self.start}, stop={self.stop}")
-        n = self.count()
-        if n > MAX_GRID_VALUES:
+        steps = (self.stop - self.start) / self.step  # in floats first: a step of 1e-320 makes it inf
+        if not steps + 1e-9 < MAX_GRID_VALUES:  # count() > MAX_GRID_VALUES, without int() of an inf
+            shown = str(self.count()) if steps < 1e15 else f"{steps:.3g}" if math.isfinite(steps) else "more than 1e308"
             raise ValueError(
-                f"expected at most {MAX_GRID_VALUES} grid values along an axis, found {n} (start {self.start}, "
+                f"expected at most {MAX_GRID_VALUES} grid values along an axis, found {shown} (start {self.start}, "
                 f"stop {self.stop}, step {self.step}); fix: check stop and step"
             )
         return self
@@ -118,10 +100,17 @@ class AxisRange(_Model):
 class TestObjectConfig(_Model):
     """Parallel target planes Y = const, each carrying a regular X × Z grid of circular targets."""
 
-    planes_y_m: tuple[float, ...] = (0.0, 2.0, 3.0)
+    planes_y_m: tuple[Coordinate, ...] = (0.0, 2.0, 3.0)
     x_m: AxisRange = AxisRange(start=0.0, stop=24.0, step=1.0)
     z_m: AxisRange = AxisRange(start=0.0, stop=14.0, step=2.0)
     target_diameter_m: float = Field(default=0.2, gt=0)
+
+    @field_validator("planes_y_m", mode="before")
+    @classmethod
+    def _few_planes(cls, v: Any) -> Any:
+        if isinstance(v, list | tuple) and len(v) > MAX_PLANES:
+            raise ValueError(f"expected at most {MAX_PLANES} planes, found {len(v)}; fix: check the list")
+        return v
 
     @field_validator("planes_y_m")
     @classmethod
@@ -131,6 +120,17 @@ class TestObjectConfig(_Model):
         if len(set(v)) != len(v):
             raise ValueError(f"expected distinct plane positions, found duplicates in {list(v)}")
         return v
+
+    @model_validator(mode="after")
+    def _few_targets(self) -> TestObjectConfig:
+        n = len(self.planes_y_m) * self.x_m.count() * self.z_m.count()
+        if n > MAX_TARGETS:
+            raise ValueError(
+                f"expected at most {MAX_TARGETS} targets (each carries its own code of the marker dictionary's "
+                f"{MAX_TARGETS}), found {len(self.planes_y_m)} planes x {self.x_m.count()} x {self.z_m.count()} = {n}; "
+                "fix: a coarser grid (x_m.step, z_m.step) or fewer planes"
+            )
+        return self
 
     def target_points_m(self) -> np.ndarray:
         """(N, 3) object coordinates of the targets by id: plane by plane, then by Z row (bottom first), then by X
@@ -229,8 +229,8 @@ class StationConfig(_Model):
     (see `cam_from_object`). All zero is the normal case: optical axis along -Y, film x along X, film z along Z.
     """
 
-    position_m: tuple[float, float, float]
-    rotation_deg: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    position_m: tuple[Coordinate, Coordinate, Coordinate]
+    rotation_deg: tuple[Angle, Angle, Angle] = (0.0, 0.0, 0.0)
 
     @property
     def cam_from_object(self) -> np.ndarray:
@@ -245,21 +245,21 @@ class StationConfig(_Model):
 class PublishedCoverage(_Model):
     """Stereo coverage on the farthest plane as printed (m, relative to station 1); null where illegible."""
 
-    H1B: float | None = None
-    H2B: float | None = None
-    V1B: float | None = None
-    V2B: float | None = None
+    H1B: Coordinate | None = None
+    H2B: Coordinate | None = None
+    V1B: Coordinate | None = None
+    V2B: Coordinate | None = None
 
 
 class PublishedCase(_Model):
     """Figures printed in a source paper for a case; compared with, never used as results."""
 
     source: str = ""
-    n_points: tuple[int, ...] | None = None
+    n_points: tuple[Count, ...] | None = None
     coverage_m: PublishedCoverage | None = None
-    sim_mm: tuple[float, float, float] | None = None
-    pro_mm: tuple[float, float, float] | None = None
-    pre_mm: tuple[float, float, float] | None = None
+    sim_mm: tuple[Sigma, Sigma, Sigma] | None = None
+    pro_mm: tuple[Sigma, Sigma, Sigma] | None = None
+    pre_mm: tuple[Sigma, Sigma, Sigma] | None = None
     note: str = ""
 
 
@@ -304,10 +304,10 @@ class CaseConfig(_Model):
     def _distinct_stations(self) -> CaseConfig:
         # no base, no intersection: every ray pair is parallel and each normal matrix singular
         base_m = math.dist(self.stations[0].position_m, self.stations[1].position_m)
-        if base_m < MIN_BASE_M:
+        if base_m < MIN_BASE_M * (1 - 1e-9):  # a base written as 1 mm may subtract to 0.999999999999 mm
             raise ValueError(
                 f"expected the two stations at least {MIN_BASE_M * 1e3:g} mm apart (the base), found "
-                f"{base_m * 1e3:.3g} mm between {list(self.stations[0].position_m)} and "
+                f"{base_m * 1e3:.6g} mm between {list(self.stations[0].position_m)} and "
                 f"{list(self.stations[1].position_m)}; fix: move one station"
             )
         return self
@@ -315,8 +315,10 @@ class CaseConfig(_Model):
     @field_validator("coverage_mm")
     @classmethod
     def _positive_coverage(cls, v: tuple[float, float] | None) -> tuple[float, float] | None:
-        if v is not None and min(v) <= 0:
-            raise ValueError("expected a positive width and height in mm, e.g. [117, 117]")
+        if v is not None and (min(v) <= 0 or max(v) > MAX_FORMAT_MM):
+            raise ValueError(
+                f"expected a positive width and height in mm (at most {MAX_FORMAT_MM:g} each), e.g. [117, 117]"
+            )
         return v
 
 
@@ -330,7 +332,9 @@ class SimulationConfig(_Model):
 class CompareConfig(_Model):
     """How measured accuracy is obtained from the detections (docs/dataflow.md, compare stage)."""
 
-    comparator_sigma_um: float = Field(default=5.0, gt=0, description="N(0, sigma) added in comparator mode")
+    comparator_sigma_um: float = Field(
+        default=5.0, gt=0, le=MAX_SIGMA_UM, description="N(0, sigma) added in comparator mode"
+    )
     comparator_repetitions: int = Field(default=20, ge=1, description="seeded repetitions in comparator mode")
     image_repetitions: int | Literal["auto"] = Field(
         default="auto",
@@ -346,7 +350,7 @@ class Config(_Model):
     """A whole run."""
 
     name: str = "run"
-    image_sigma_um: float = Field(default=5.0, gt=0)
+    image_sigma_um: float = Field(default=5.0, gt=0, le=MAX_SIGMA_UM)
     simulation: SimulationConfig = SimulationConfig()
     compare: CompareConfig = CompareConfig()
     test_object: TestObjectConfig = TestObjectConfig()
@@ -358,22 +362,7 @@ class Config(_Model):
     @classmethod
     def _expand_cameras(cls, v: Any) -> Any:
         """Custom cameras may start from a preset (`preset: P-31`) and override any field."""
-        if not isinstance(v, dict):
-            return v
-        out: dict[str, Any] = {}
-        for key, spec in v.items():
-            if isinstance(spec, dict):
-                spec = dict(spec)
-                preset = spec.pop("preset", None)
-                if preset is not None:
-                    if preset not in CAMERA_PRESETS:
-                        raise ValueError(
-                            f"camera {key!r}: expected preset one of {sorted(CAMERA_PRESETS)}, found {preset!r}"
-                        )
-                    spec = {**CAMERA_PRESETS[preset], **spec}
-                spec.setdefault("name", str(key))
-            out[str(key)] = spec
-        return out
+        return expand_presets(v)
 
     @model_validator(mode="after")
     def _resolve(self) -> Config:
@@ -384,16 +373,23 @@ class Config(_Model):
         if not self.cases:
             raise ValueError("expected at least one case under `cases:`")
         known = set(CAMERA_PRESETS) | set(self.cameras)
-        targets_m = self.test_object.target_points_m() if any(c.orientation.from_photos for c in self.cases) else None
+        targets_m = self.test_object.target_points_m()
+        n_planes = len(self.test_object.planes_y_m)
+        plane = np.repeat(np.arange(n_planes), len(targets_m) // n_planes)  # target_points_m: plane by plane
         for i, case in enumerate(self.cases):
             if case.camera not in known:
                 raise ValueError(
                     f"cases[{i}].camera: expected one of {sorted(known)} (a preset or a camera defined under "
                     f"`cameras:`), found {case.camera!r}; fix: correct the name or define the camera"
                 )
+            where = f"cases[{i}] ({case.name!r})"
+            camera = self.camera(case.camera)
+            if case.coverage_mm is not None:
+                check_image_size(case.coverage_mm, camera.pixel_pitch_um, f"{where}: an image (coverage_mm)")
+                check_distortion(camera, case.coverage_mm, f"{where}: over coverage_mm a lens")
+            check_planes_in_front(case.stations, targets_m, plane, self.test_object.planes_y_m, where)
             if case.orientation.from_photos:
                 check_control(case.orientation.control, targets_m, f"cases[{i}].orientation.control")
-            n_planes = len(self.test_object.planes_y_m)
             pub = case.published
             if pub is not None and pub.n_points is not None and len(pub.n_points) != n_planes:
                 raise ValueError(

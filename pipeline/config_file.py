@@ -24,18 +24,28 @@ MAX_CONFIG_BYTES = 1 << 20
 MAX_YAML_ALIASES = 100  # `&anchor` reuse (`base:` is the way to share settings); nested aliases grow exponentially
 MAX_BASE_CHAIN = 8
 MAX_CONFIG_VALUES = 100_000  # values after aliases are expanded (the paper config has ~1,500)
+MAX_YAML_DEPTH = 32  # levels of nesting (a config needs 6: cases[i].orientation.control.ids[j])
 
 
 class _BoundedLoader(yaml.SafeLoader):
-    """yaml.SafeLoader that refuses more than MAX_YAML_ALIASES alias references: nine nested lists of nine aliases
-    each (a "billion laughs" file of 300 bytes) expand to 9^9 strings and exhaust memory."""
+    """yaml.SafeLoader that refuses more than MAX_YAML_ALIASES alias references (nine nested lists of nine aliases
+    each, a "billion laughs" file of 300 bytes, expand to 9^9 strings and exhaust memory) and more than
+    MAX_YAML_DEPTH levels of nesting (PyYAML composes a node recursively: "[[[[...]]]]" a few thousand deep ends in
+    a RecursionError)."""
 
     def compose_node(self, parent, index):  # noqa: ANN001 - PyYAML's signature
         if self.check_event(yaml.AliasEvent):
             self._aliases = getattr(self, "_aliases", 0) + 1
             if self._aliases > MAX_YAML_ALIASES:
                 raise yaml.YAMLError(f"more than {MAX_YAML_ALIASES} alias references (*name)")
-        return super().compose_node(parent, index)
+        self._depth = getattr(self, "_depth", 0) + 1
+        try:
+            if self._depth > MAX_YAML_DEPTH:
+                mark = self.peek_event().start_mark
+                raise yaml.MarkedYAMLError(problem=f"more than {MAX_YAML_DEPTH} levels of nesting", problem_mark=mark)
+            return super().compose_node(parent, index)
+        finally:
+            self._depth -= 1
 
 
 def _count_values(data: Any, limit: int) -> int:
@@ -75,6 +85,9 @@ def read_config_yaml(path: Path, chain: tuple[Path, ...] = ()) -> dict:
         data = yaml.load(text, Loader=_BoundedLoader)  # noqa: S506 - a SafeLoader subclass
     except yaml.YAMLError as exc:
         raise ConfigError(f"{path}: not valid YAML ({exc}); fix: correct the syntax at the position shown") from None
+    except (ValueError, OverflowError) as exc:  # a scalar PyYAML resolves but cannot build: 2001-02-30, 10^5000
+        raise ConfigError(f"{path}: not valid YAML (a value that cannot be read: {str(exc).split(';')[0][:200]}); "
+                          "fix: correct the value, or quote it if it is text") from None  # fmt: skip
     if _count_values(data, MAX_CONFIG_VALUES) > MAX_CONFIG_VALUES:
         raise ConfigError(f"{path}: expected at most {MAX_CONFIG_VALUES} values once aliases (*name) are expanded, "
                           "found more; fix: write the values out, or share settings with `base:`")  # fmt: skip

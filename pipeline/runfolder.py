@@ -17,6 +17,7 @@ import platform
 import sys
 import tempfile
 from collections.abc import Callable, Iterator
+from dataclasses import dataclass
 from datetime import datetime
 from importlib import metadata
 from pathlib import Path
@@ -55,6 +56,7 @@ ROI_WINDOWS_CSV = "roi_windows.csv"
 DETECTIONS_CSV = "detections.csv"
 REJECTIONS_CSV = "rejections.csv"
 PRECISION_JSON = "precision.json"
+REPETITIONS_JSON = "repetitions.json"  # cases/<case>/stages/: the image-mode repetitions the case was given
 # Written into every run folder this tool creates: --overwrite deletes a folder only when it holds this file.
 RUN_MARKER = ".pipeline-run"
 
@@ -199,10 +201,28 @@ def read_csv(path: Path) -> list[dict[str, str]]:
         return list(csv.DictReader(fh))
 
 
+def check_inside_run(path: Path) -> None:
+    """Refuse a write that would leave the run folder it is addressed to: when a folder above `path` is a run
+    folder (it holds RUN_MARKER), the real location of `path`'s folder, symbolic links followed, must lie inside
+    that run folder's real location. Case names are checked at the config boundary; this catches a link planted
+    in the folder (cases/<case> pointing elsewhere). Writes outside any run folder are not this check's."""
+    path = Path(os.path.abspath(path))
+    root = next((p for p in path.parents if (p / RUN_MARKER).is_file()), None)
+    if root is None:
+        return
+    real_root, real = root.resolve(), path.parent.resolve()
+    if real != real_root and real_root not in real.parents:
+        raise RunFolderError(
+            f"{path}: expected a write inside the run folder {root}, found that it leads to {real} (a symbolic "
+            "link); fix: remove the link, or choose another --out"
+        )
+
+
 @contextlib.contextmanager
 def atomic_path(path: Path, suffix: str = "") -> Iterator[Path]:
     """A temporary path beside `path` for writers that need a file name (EXR, PNG); on success it replaces
     `path` in one step, on any failure it is removed. `suffix` keeps an extension some writers dispatch on."""
+    check_inside_run(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp" + suffix)
     os.close(fd)
@@ -210,9 +230,12 @@ def atomic_path(path: Path, suffix: str = "") -> Iterator[Path]:
         yield Path(tmp)
         os.chmod(tmp, 0o644)  # mkstemp makes 0600; images are for sharing
         os.replace(tmp, path)
-    except BaseException:
+    except BaseException as exc:
         with contextlib.suppress(FileNotFoundError):
             os.unlink(tmp)
+        if isinstance(exc, OSError) and exc.filename is None and exc.errno is not None:
+            # a write to an open file (a full disk) names no file: name the one that was being written
+            raise OSError(exc.errno, exc.strerror, str(path)) from exc
         raise
 
 
@@ -259,9 +282,17 @@ def progress_bar(label: str, total: int, enabled: bool = True) -> Iterator[Calla
         yield lambda _name: None
         return
     from rich.console import Console
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+    from rich.progress import (
+        BarColumn,
+        MofNCompleteColumn,
+        Progress,
+        TextColumn,
+        TimeElapsedColumn,
+        TimeRemainingColumn,
+    )
 
-    columns = (TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn())
+    columns = (TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+               TextColumn("ETA"), TimeRemainingColumn())  # fmt: skip
     with Progress(*columns, console=Console(stderr=True), transient=False) as prog:
         task = prog.add_task(label, total=total)
 
@@ -272,23 +303,58 @@ def progress_bar(label: str, total: int, enabled: bool = True) -> Iterator[Calla
 
 
 @contextlib.contextmanager
-def stage_bars(stages: tuple[str, ...], total: int, enabled: bool = True) -> Iterator[Callable[[dict[str, int]], None]]:
-    """One rich progress bar per stage; yields update({stage: cases finished})."""
+def stage_bars(stages: tuple[str, ...], total: int, enabled: bool = True) -> Iterator[Callable[[RunProgress], None]]:
+    """One rich progress bar per stage (cases finished) and one for the image-mode realisations (photographs
+    detected, with the repetitions per case and the time left); yields update(RunProgress)."""
     if not enabled:
-        yield lambda _counts: None
+        yield lambda _progress: None
         return
     from rich.console import Console
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+    from rich.progress import (
+        BarColumn,
+        MofNCompleteColumn,
+        Progress,
+        TextColumn,
+        TimeElapsedColumn,
+        TimeRemainingColumn,
+    )
 
-    columns = (TextColumn("{task.description:>8}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn())
+    columns = (TextColumn("{task.description:>12}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+               TextColumn("ETA"), TimeRemainingColumn())  # fmt: skip
     with Progress(*columns, console=Console(stderr=True)) as prog:
         tasks = {s: prog.add_task(s, total=total) for s in stages}
+        photos = prog.add_task(REALISATIONS_LABEL, total=None)
 
-        def update(counts: dict[str, int]) -> None:
-            for s, n in counts.items():
+        def update(progress: RunProgress) -> None:
+            for s, n in progress.cases_per_stage.items():
                 prog.update(tasks[s], completed=n)
+            prog.update(photos, completed=progress.photos_done, total=progress.photos_total,
+                        description=f"{REALISATIONS_LABEL} ({progress.repetitions_text})")  # fmt: skip
 
         yield update
+
+
+REALISATIONS_LABEL = "photographs"
+
+
+@dataclass(frozen=True)
+class RunProgress:
+    """Where a run stands: cases_per_stage {stage: cases finished}; photos_done: image-mode photographs detected
+    (every exposure of every repetition); photos_total: how many there will be (None while a case's repetition
+    count is still to be decided, `image_repetitions: auto`); repetitions: per case, its count or None."""
+
+    cases_per_stage: dict[str, int]
+    photos_done: int
+    photos_total: int | None
+    repetitions: tuple[int | None, ...]
+
+    @property
+    def repetitions_text(self) -> str:
+        """ "6 repetitions per case", or the range and how many are undecided."""
+        known = sorted({r for r in self.repetitions if r is not None})
+        text = "?" if not known else str(known[0]) if len(known) == 1 else f"{known[0]}-{known[-1]}"
+        undecided = sum(r is None for r in self.repetitions)
+        return f"{text} repetitions per case" + (f", {undecided} undecided" if undecided and known else "")
 
 
 def write_table(path: Path, rows: list[dict[str, object]], columns: tuple[str, ...], exact: bool = False) -> None:

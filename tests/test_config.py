@@ -215,3 +215,157 @@ def test_paper_config_has_the_20_cases(paper_config):
     assert {c.camera for c in paper_config.cases[:10]} == {"P-31"}
     assert {c.camera for c in paper_config.cases[10:]} == {"C-120"}
     assert all(c.published is not None and c.published.sim_mm is not None for c in paper_config.cases)
+
+
+# --- issue 18: what the config fuzzer (tests/config_fuzz.py) found at the boundary, one test per bug -------------
+
+
+def test_deeply_nested_yaml_and_unreadable_scalars_are_refused(tmp_path):
+    """PyYAML composes nodes recursively ("[[[...]]]" 3,000 deep was a RecursionError) and builds scalars that can
+    fail (an integer of 5,000 digits, a date that does not exist): each is a ConfigError naming the problem."""
+    cases = [
+        ("deep.yaml", "cases: " + "[" * 3000 + "]" * 3000 + "\n", r"not valid YAML \(more than 32 levels of nesting"),
+        ("digits.yaml", "x: " + "9" * 5000 + "\n", r"a value that cannot be read: Exceeds the limit \(4300 digits\)"),
+        ("date.yaml", "name: 2001-02-30\n", r"a value that cannot be read: day is out of range for month\); fix:"),
+    ]
+    for name, text, pattern in cases:
+        (tmp_path / name).write_text(text)
+        with pytest.raises(ConfigError, match=pattern):
+            load_config(tmp_path / name)
+    ok = tmp_path / "nested_ok.yaml"  # the deepest a config goes is far inside the bound
+    ok.write_text(yaml.safe_dump(_with(case_orientation={"method": "photos", "control": {"ids": [0, 30, 160, 199]}})))
+    assert load_config(ok).cases[0].orientation.control.ids == (0, 30, 160, 199)
+
+
+def test_a_grid_whose_extent_overflows_is_refused():
+    """(stop - start) / step overflowed to inf and int() raised OverflowError; coordinates are bounded too."""
+    tiny_step = {"x_m": {"start": -1e7, "stop": 1e7, "step": 5e-324}}
+    with pytest.raises(ConfigError, match=r"test_object\.x_m: expected at most 10000 grid values along an axis, "
+                                          r"found more than 1e308"):  # fmt: skip
+        parse_config(_with(test_object=tiny_step))
+    huge = {"x_m": {"start": -1e308, "stop": 1e308, "step": 1e307}}
+    with pytest.raises(
+        ConfigError, match=r"test_object\.x_m\.start: Input should be greater than or equal to -10000000"
+    ):
+        parse_config(_with(test_object=huge))
+
+
+def test_a_preset_that_is_not_a_name_is_refused():
+    """`preset: []` or `{}` raised TypeError (unhashable) while looking the preset up."""
+    for preset in ([], {"a": 1}, 7):
+        with pytest.raises(ConfigError, match=r"camera 'x': expected preset one of \['C-120', 'P-31'\], found "):
+            parse_config(_with(cameras={"x": {"preset": preset}}, case_camera="x"))
+
+
+def test_a_test_object_larger_than_the_marker_codes_is_refused():
+    """Nine values on one axis and 10,000 on the other passed the per-axis bound and exhausted memory in predict's
+    occlusion test (13 GiB for 30,000 targets): at most 1,000 targets (one ArUco code each) and 20 planes."""
+    from pipeline.config import MAX_TARGETS
+    from pipeline.testfield.plates import marker_count, plate_layout
+
+    assert MAX_TARGETS == marker_count(plate_layout(parse_config(MINIMAL).test_object))
+    big = {"planes_y_m": [0, 2, 3], "x_m": {"start": 0, "stop": 24, "step": 1}, "z_m": {"start": 0, "stop": 14,
+                                                                                      "step": 1}}  # fmt: skip
+    with pytest.raises(ConfigError, match=r"test_object: expected at most 1000 targets .* found 3 planes x 25 x 15 = "
+                                          r"1125; fix: a coarser grid"):  # fmt: skip
+        parse_config(_with(test_object=big))
+    with pytest.raises(ConfigError, match=r"test_object\.planes_y_m: expected at most 20 planes, found 200"):
+        parse_config(_with(test_object={"planes_y_m": list(range(-200, 0)), "z_m": {"start": 0, "stop": 0,
+                                                                                    "step": 1}}))  # fmt: skip
+
+
+def test_published_figures_are_positive_sigmas_and_counts():
+    """A negative published sigma was written to comparison.csv as a negative paper_* column, and a zero one made
+    the report's ratio against it infinite."""
+    for figures, pattern in (({"sim_mm": [-1, 2, 3]}, r"published\.sim_mm\[0\]: Input should be greater than 0"),
+                             ({"pre_mm": [0, 0, 0]}, r"published\.pre_mm\[0\]: Input should be greater than 0"),
+                             ({"n_points": [-1, 5, 5]}, r"published\.n_points\[0\]: Input should be greater than or "
+                                                        r"equal to 0")):  # fmt: skip
+        with pytest.raises(ConfigError, match=pattern):
+            parse_config(_with(case_published=figures))
+
+
+def test_camera_sizes_and_lenses_outside_their_ranges_are_refused():
+    """A pitch of 1e-6 um asked for 10^22 pixels, a format of 1 um for less than one (a CameraError once predict
+    had started), a principal point 1 km off the format, and k1 = 1e300 overflowed every projection: all refused
+    when the config is read, each with its range."""
+    base = {"principal_distance_mm": 50, "format_mm": [36, 24], "pixel_pitch_um": 6}
+    bad = [
+        ({"pixel_pitch_um": 1e-6}, r"expected camera 'c': an image of 1 to 1000 Mpx, found 36000000000 x"),
+        ({"format_mm": [0.001, 0.001]}, r"an image of 1 to 1000 Mpx, found 0 x 0 px"),
+        ({"format_mm": [1e5, 1e5]}, r"format_mm: expected a positive width and height in mm \(at most 1000 each\)"),
+        ({"principal_point_mm": [1e6, 0]}, r"expected principal_point_mm inside the format \(\|x\| <= 18"),
+        ({"principal_distance_mm": 1e9}, r"principal_distance_mm: Input should be less than or equal to 10000"),
+        ({"distortion": {"k1": 1e300}}, r"expected camera 'c': a lens whose distortion maps the film one to one"),
+        # barrel distortion folding the image over inside the format: 1 + 3 k1 r^2 < 0 at the corner (r = 21.6 mm)
+        ({"distortion": {"k1": -1e-3}}, r"a lens whose distortion maps the film one to one .* found -"),
+        ({"distortion": {"b1": -1.0}}, r"distortion\.b1: Input should be greater than -1"),
+    ]
+    for change, pattern in bad:
+        with pytest.raises(ConfigError, match=pattern):
+            parse_config(_with(cameras={"c": base | change}, case_camera="c"))
+    # a strong but one-to-one lens (configs/modern_camera.yaml's, 44 px at the corners) is a lens
+    lens = {"k1": -2.5e-5, "k2": 2.0e-8, "p1": 1.0e-5, "p2": -6.0e-6}
+    assert parse_config(_with(cameras={"c": base | {"distortion": lens}}, case_camera="c")).camera("c").distortion.k2
+    with pytest.raises(ConfigError, match=r"cases\[0\] \('a'\): an image \(coverage_mm\) of 1 to 1000 Mpx, found "):
+        parse_config(_with(cameras={"c": base}, case_camera="c", case_coverage_mm=[400, 400]) | {
+            "cameras": {"c": base | {"pixel_pitch_um": 1}}})  # fmt: skip
+
+
+def test_station_coordinates_and_angles_are_bounded():
+    far = [{"position_m": [1e8, 20, 2]}, {"position_m": [12.6, 20, 2]}]
+    with pytest.raises(
+        ConfigError, match=r"stations\[0\]\.position_m\[0\]: Input should be less than or equal to 10000000"
+    ):
+        parse_config(_with(case_stations=far))
+    spun = [{"position_m": [11.4, 20, 2], "rotation_deg": [1e9, 0, 0]}, {"position_m": [12.6, 20, 2]}]
+    with pytest.raises(
+        ConfigError, match=r"stations\[0\]\.rotation_deg\[0\]: Input should be less than or equal to 360"
+    ):
+        parse_config(_with(case_stations=spun))
+
+
+def test_a_base_written_as_the_minimum_is_accepted():
+    """Stations written 1 mm apart (15.772 and 15.773) subtract to 0.999999999999 mm and were refused with "found
+    1 mm", a message that contradicts itself; the test allows the rounding, and a shorter base says by how much."""
+    exact = [{"position_m": [15.772, 20, 2]}, {"position_m": [15.773, 20, 2]}]
+    assert parse_config(_with(case_stations=exact)).cases[0].stations[1].position_m[0] == 15.773
+    close = [{"position_m": [11.4, 20, 2]}, {"position_m": [11.40095, 20, 2]}]
+    with pytest.raises(ConfigError, match=r"at least 1 mm apart \(the base\), found 0\.95 mm between"):
+        parse_config(_with(case_stations=close))
+
+
+# --- issue 18, item 4: a plane behind a station is an error ------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    ("stations", "pattern"),
+    [
+        # between the planes (Y = 0, 2, 3): plane 3 behind station 1
+        ([{"position_m": [11.4, 2.5, 2]}, {"position_m": [12.6, 20, 2]}],
+         r"station 1 .*found plane 3 \(Y = 3 m\) lies behind the station at \[11\.4, 2\.5, 2\.0\].*target depth down "
+         r"to -0\.5 m.*fix: move the station to Y > 3 m \(in front of the plane\) or the plane below Y = 2\.5 m"),
+        # behind every plane
+        ([{"position_m": [11.4, 20, 2]}, {"position_m": [12.6, -5, 2]}],
+         r"station 2 .*found plane 1 \(Y = 0 m\) lies behind the station"),
+        # in front, but turned away from the object
+        ([{"position_m": [11.4, 20, 2], "rotation_deg": [0, 180, 0]}, {"position_m": [12.6, 20, 2]}],
+         r"station 1 .*plane 1 \(Y = 0 m\) lies behind .*fix: move the station in front of the plane or turn it "
+         r"towards the test object"),
+        # turned by 80 degrees: the far end of each plane is behind the camera
+        ([{"position_m": [11.4, 20, 2]}, {"position_m": [12.6, 20, 2], "rotation_deg": [0, -80, 0]}],
+         r"station 2 .*found plane 1 \(Y = 0 m\) lies partly behind \(\d+ of its 200 targets\) the station"),
+    ],
+    ids=["between-planes", "behind-all", "turned-away", "partly-behind"],
+)  # fmt: skip
+def test_a_plane_behind_a_station_is_refused_naming_the_case_station_plane_and_fix(stations, pattern):
+    """A plane behind a station used to be predicted: its targets counted as "behind the camera" and, in the normal
+    case, the present formulas took the negative distance Y0 - Y into a negative sigma."""
+    with pytest.raises(ConfigError, match=r"cases\[0\] \('a'\): expected every test-object plane in front of "
+                                          + pattern):  # fmt: skip
+        parse_config(_with(case_stations=stations))
+
+
+def test_a_station_just_in_front_of_every_plane_is_accepted():
+    near = [{"position_m": [11.4, 3.001, 2]}, {"position_m": [12.6, 3.001, 2]}]
+    assert parse_config(_with(case_stations=near)).cases[0].stations[0].position_m[1] == 3.001

@@ -33,10 +33,10 @@ TINY_ORIENT = {
                       {"position_m": [5.588, 10.409, 1.5], "rotation_deg": [0, -15, 0]}],
          "orientation": {"method": "photos", "control": {"pattern": "spread8"}, "control_sigma_mm": 0.005,
                          "control_noise_seed": 3}},
-        # looking away from the object: nothing measured, so its control cannot be found (a run-time error)
+        # looking past the object, 100 m to its side: nothing measured, so its control cannot be found (a
+        # run-time error)
         {"name": "blind", "camera": "aps-coarse",
-         "stations": [{"position_m": [0.412, 10.409, 1.5], "rotation_deg": [0, 180, 0]},
-                      {"position_m": [5.588, 10.409, 1.5], "rotation_deg": [0, 180, 0]}],
+         "stations": [{"position_m": [100.412, 10.409, 1.5]}, {"position_m": [105.588, 10.409, 1.5]}],
          "orientation": {"method": "photos", "control": {"ids": [0, 4, 15, 19]}}},
     ],
 }  # fmt: skip

@@ -167,3 +167,116 @@ def test_version_is_printed(capsys):
     with pytest.raises(SystemExit) as done:
         main(["--version"])
     assert done.value.code == 0 and capsys.readouterr().out.startswith("python -m pipeline 0.")
+
+
+# --- issue 18: singular geometry is a per-case error naming its cause, and the other cases go on -----------------
+
+_OK_CASE = {"name": "ok", "camera": "C-120", "stations": [{"position_m": [11.4, 20, 2]}, {"position_m": [12.6, 20, 2]}]}
+# the second station straight in front of the first: the target (12, Y, 2) of every plane is on their line
+_ON_THE_LINE = {"name": "line", "camera": "C-120",
+                "stations": [{"position_m": [12, 24, 2]}, {"position_m": [12, 20, 2]}]}  # fmt: skip
+# two cameras facing each other across the object: the targets between them are on their line
+_FACING = {"name": "facing", "camera": "C-120",
+           "stations": [{"position_m": [12, 20, 2]},
+                        {"position_m": [12, -20, 2], "rotation_deg": [0, 180, 0]}]}  # fmt: skip
+
+
+def _singular_config():
+    from pipeline.config import parse_config
+
+    return parse_config({"simulation": {"trials": 20}, "cases": [_ON_THE_LINE, _OK_CASE, _FACING]})
+
+
+def test_a_target_on_the_line_through_both_stations_fails_its_case_alone(tmp_path):
+    """Its two rays coincide: the normal matrix was singular and predict ended in numpy's LinAlgError. Now the case
+    fails with the cause (which target, why, the fix), the others are predicted and written, and the stage ends in
+    CasesFailed, which the command line turns into exit status 1."""
+    from pipeline.errors import AdjustmentError, CasesFailed
+    from pipeline.stages import predict as stage
+
+    cfg = _singular_config()
+    with pytest.raises(AdjustmentError, match=r"case 'line': expected the two rays of every target seen on both "
+                                              r"photos to meet at an angle .* e\.g\. target \d+ \(plane \d, at \[12, "
+                                              r"\d, 2\] m, sine 0\).*fix: move a station off that line"):  # fmt: skip
+        predict.predict(cfg)
+    failed: dict[str, str] = {}
+    (r,) = predict.predict(cfg, failed=failed)
+    assert r.name == "ok" and np.isfinite(r.sigma_mm["covariance"]).all()
+    assert list(failed) == ["line", "facing"] and all(e.startswith("AdjustmentError: case") for e in failed.values())
+    assert "found 3 target(s) on the line through both stations" in failed["facing"]  # one per plane, between them
+    with pytest.raises(CasesFailed) as err:
+        stage.main(cfg, tmp_path / "run", show_progress=False)
+    assert [line.split(":")[0] for line in err.value.failures] == ["line", "facing"]
+    with open(tmp_path / "run" / "comparison.csv", newline="") as fh:
+        rows = {row["case"]: row for row in csv.DictReader(fh)}
+    assert list(rows) == ["line", "ok", "facing"]  # every case, in order
+    assert rows["line"]["error"].startswith("AdjustmentError: case 'line'") and rows["line"]["covariance_X_mm"] == ""
+    assert rows["ok"]["error"] == "" and float(rows["ok"]["covariance_Y_mm"]) > 0
+    with open(tmp_path / "run" / "visibility.csv", newline="") as fh:
+        assert {row["case"] for row in csv.DictReader(fh)} == {"ok"}
+    md = (tmp_path / "run" / "report.md").read_text()
+    assert "## Cases that could not be predicted" in md and "- **line**: AdjustmentError" in md and "| ok |" in md
+
+
+def test_the_command_line_names_a_singular_case_and_exits_1(tmp_path, capsys):
+    import yaml
+
+    from pipeline.__main__ import EXIT_SOME_FAILED, main
+
+    config = tmp_path / "singular.yaml"
+    config.write_text(yaml.safe_dump({"simulation": {"trials": 20}, "cases": [_OK_CASE, _ON_THE_LINE]}))
+    assert main(["predict", str(config), "--out", str(tmp_path / "run"), "--quiet"]) == EXIT_SOME_FAILED
+    err = capsys.readouterr().err
+    assert "failed case line: AdjustmentError: case 'line': expected the two rays" in err and "Traceback" not in err
+    assert (tmp_path / "run" / "comparison.csv").is_file()
+    # every case failed: the files are still written, visibility.csv with its header and no rows
+    config.write_text(yaml.safe_dump({"simulation": {"trials": 20}, "cases": [_ON_THE_LINE]}))
+    assert main(["predict", str(config), "--out", str(tmp_path / "none"), "--quiet"]) == EXIT_SOME_FAILED
+    lines = (tmp_path / "none" / "visibility.csv").read_text().splitlines()
+    assert lines == [",".join(predict.VISIBILITY_COLUMNS)] and lines[0].startswith("case,plane,n_covered,")
+
+
+def test_a_singular_case_fails_alone_in_the_closed_loop_too(tmp_path):
+    """`run` runs each case on its own (stages/case.py): the singular one stops at its predict stage with the cause,
+    before anything is rendered."""
+    from pipeline.stages.case import run_case
+
+    outcome = run_case(_singular_config(), 0, str(tmp_path))
+    assert not outcome.ok and outcome.error.startswith("predict: AdjustmentError: case 'line': expected the two rays")
+    folder = tmp_path / "cases" / "line"
+    assert "AdjustmentError" in (folder / "error.txt").read_text() and not list(folder.glob("station*"))
+
+
+def test_a_base_too_short_for_the_image_noise_leaves_the_simulation_out(tmp_path):
+    """A 2 mm base at 30 m: the parallax (4 um) is below its noise (28 um), the noisy parallax changes sign, and
+    equations 4-6 divided by zero: simulation_*_mm was inf. Now the simulation is not given, with the reason; the
+    other models, which propagate to first order, are."""
+    from pipeline.config import parse_config
+    from pipeline.stages import predict as stage
+
+    short = {"name": "short", "camera": "C-120",
+             "stations": [{"position_m": [11.4, 30, 2]}, {"position_m": [11.402, 30, 2]}]}  # fmt: skip
+    cfg = parse_config({"image_sigma_um": 20, "simulation": {"trials": 50}, "cases": [short]})
+    (r,) = predict.predict(cfg)
+    assert np.isnan(r.sigma_mm["simulation"]).all() and np.isnan(r.simulation_se_mm).all()
+    assert np.isfinite(r.sigma_mm["covariance"]).all() and np.isfinite(r.sigma_mm["proposed"]).all()
+    (note,) = r.notes
+    assert note.startswith("the image noise reaches the parallax: ") and "simulation is not given" in note
+    stage.main(cfg, tmp_path / "run", show_progress=False)
+    with open(tmp_path / "run" / "comparison.csv", newline="") as fh:
+        (row,) = csv.DictReader(fh)
+    assert row["simulation_X_mm"] == row["simulation_se_Z_mm"] == "" and float(row["covariance_Y_mm"]) > 0
+    assert "image noise reaches the parallax" in (tmp_path / "run" / "report.md").read_text()
+
+
+def test_overlapping_plates_refuse_the_whole_config_before_any_case(tmp_path):
+    """Plates wider than the grid step are the test object's error, not each case's: predict refuses the config
+    (a ConfigError, exit 2) instead of failing every case with the same message."""
+    from pipeline.config import parse_config
+    from pipeline.errors import ConfigError
+
+    cfg = parse_config({"test_object": {"x_m": {"start": 0, "stop": 1e-300, "step": 1e-300}},
+                        "cases": [_OK_CASE]})  # fmt: skip
+    with pytest.raises(ConfigError, match=r"expected plates narrower than the X grid step \(1e-300 m\), found a plate "
+                                          r"0\.6 m wide .* at most 3\.17e-301 m or a coarser grid"):  # fmt: skip
+        predict.predict(cfg, failed={})

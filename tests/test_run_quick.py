@@ -3,16 +3,19 @@ detector's precision per exposure, both noise modes, and the HTML report in a re
 
 import math
 import os
+import re
 import shutil
 import signal
 import subprocess
 import time
+from html.parser import HTMLParser
 
 import numpy as np
 import pytest
 
 from pipeline.config import load_config
 from pipeline.detect.bound import crlb_of
+from pipeline.report.markdown import sigma_um_px
 
 from .conftest import REPO
 from .run_helpers import read_rows, run_command
@@ -135,6 +138,53 @@ def _chromium() -> str | None:
     return shutil.which("chromium") or shutil.which("chromium-browser")
 
 
+class _Elements(HTMLParser):
+    """The elements of a (browser-serialised) page by id: tag, text inside, and the (tag, class, text) of every
+    element with a class inside it."""
+
+    VOID = {"img", "br", "meta", "link", "input", "hr", "source", "wbr"}
+
+    def __init__(self):
+        super().__init__()
+        self.by_id: dict[str, dict] = {}
+        self._open: list[tuple[str, dict | None, dict | None]] = []  # (tag, id record, class record)
+
+    def handle_starttag(self, tag, attrs):
+        a = dict(attrs)
+        rec = cls = None
+        if "id" in a:
+            assert a["id"] not in self.by_id, f"id {a['id']!r} twice"
+            rec = self.by_id[a["id"]] = {"tag": tag, "text": "", "classed": [], "imgs": []}
+        for _, r, _ in self._open + [(tag, rec, None)]:
+            if r is not None and tag == "img":
+                r["imgs"].append(a.get("src", ""))
+        if "class" in a:
+            cls = {"tag": tag, "class": a["class"], "text": ""}
+            for _, r, _ in self._open + [(tag, rec, None)]:
+                if r is not None:
+                    r["classed"].append(cls)
+        if tag not in self.VOID:
+            self._open.append((tag, rec, cls))
+
+    def handle_endtag(self, tag):
+        if tag in self.VOID:
+            return
+        while self._open:
+            if self._open.pop()[0] == tag:
+                break
+
+    def handle_data(self, data):
+        for _, rec, cls in self._open:
+            for r in (rec, cls):
+                if r is not None:
+                    r["text"] += data
+
+
+REPORT_IDS = ("headline", "table-1", "counts-per-plane", "verdicts", "verdicts-comparator", "verdicts-image")
+FIGURE_IDS = ("fig-plan-view", "fig-detections", "fig-ratio-comparator", "fig-ratio-image", "fig-qq",
+              "fig-error-ellipses", "fig-error-vectors", "fig-image-residuals")  # fmt: skip
+
+
 @pytest.mark.slow
 def test_html_report_opens_in_headless_chromium(quick_run, tmp_path):
     browser = _chromium()
@@ -150,7 +200,62 @@ def test_html_report_opens_in_headless_chromium(quick_run, tmp_path):
     dom = subprocess.run([browser, *flags, "--dump-dom", page], capture_output=True, text=True, timeout=120)
     assert dom.returncode == 0, dom.stderr[-2000:]
     assert "Measured against predicted accuracy: quick" in dom.stdout
-    assert dom.stdout.count("<img") >= 4 and "data:image/png;base64," in dom.stdout
+    parser = _Elements()
+    parser.feed(dom.stdout)
+    el = parser.by_id
+    missing = [i for i in REPORT_IDS + FIGURE_IDS if i not in el]
+    assert not missing, f"report elements missing from the page: {missing}"
+    for i in REPORT_IDS:
+        assert el[i]["tag"] == "section" and el[i]["text"].strip(), i
+    for i in FIGURE_IDS:  # each figure an inlined PNG with its caption
+        assert el[i]["tag"] == "figure" and len(el[i]["imgs"]) == 1, i
+        assert el[i]["imgs"][0].startswith("data:image/png;base64,iVBOR"), i
+        assert el[i]["text"].strip(), f"{i} has no caption"
+    # the headline comes first and states, per mode, the consistent cases of comparison.csv and the verdict
+    assert dom.stdout.index('id="headline"') < dom.stdout.index('id="table-1"')
+    rows = read_rows(out / "comparison.csv")
+    head = el["headline"]
+    bad = []
+    for prefix, mode in (("comparator_", "comparator"), ("", "image")):
+        n_ok = sum(r[f"{prefix}verdict"] == "consistent" for r in rows)
+        assert re.search(rf"{mode} mode \([^\n]*\)\s+{n_ok} of {len(rows)}\s", head["text"]), (mode, head["text"])
+        bad += [f"{mode} mode case {r['case']}" for r in rows if r[f"{prefix}verdict"] != "consistent"]
+    overall = [c for c in head["classed"] if c["tag"] == "strong"]
+    assert len(overall) == 1
+    if bad:
+        assert overall[0]["class"] == "verdict-bad" and overall[0]["text"].startswith("inconsistent")
+        assert all(b in overall[0]["text"] for b in bad)
+    else:
+        assert overall[0]["class"] == "verdict-ok"
+        assert overall[0]["text"] == "consistent in every case of both modes"
+    # the worst ratio of each mode (smallest p-value over cases and axes) with its interval, as in the CSV
+    for prefix in ("comparator_", ""):
+        p, r, a = min((float(r[f"{prefix}p_{a}"]), r["case"], a) for r in rows for a in "XYZ")
+        row = next(x for x in rows if x["case"] == r)
+        lo, hi = float(row[f"{prefix}ratio_lo_{a}"]), float(row[f"{prefix}ratio_hi_{a}"])
+        assert f"{float(row[f'{prefix}ratio_covariance_{a}']):.3f} (case {r}, {a})" in head["text"]
+        assert f"{lo:.3f}–{hi:.3f}" in head["text"]
+    # every verdict cell coloured by what it says, one per case and mode
+    cells = [c for c in el["verdicts"]["classed"] if c["tag"] == "td"]
+    assert len(cells) == 2 * len(rows)
+    for c in cells:
+        assert c["class"] == ("verdict-ok" if c["text"] == "consistent" else "verdict-bad"), c
+    # per-plane counts: covered / predicted measurable / detected, the last two as comparison.csv has them
+    counts = el["counts-per-plane"]["text"]
+    for r in rows:
+        for k in (1, 2, 3):
+            assert f"{r[f'n_plane{k}']} / {r[f'n_measurable_plane{k}']} / {r[f'n_detected_plane{k}']}" in counts
+    # image mode's σ in µm with px beside it, and its lengths in µm when they are below 0.1 mm (in mm they would
+    # keep one or two significant digits)
+    config = load_config(QUICK)
+    image_table = el["verdicts-image"]["text"]
+    for r in rows:
+        pitch_um = config.camera(next(c.camera for c in config.cases if c.name == r["case"])).pixel_pitch_um
+        assert sigma_um_px(float(r["sigma_image_um"]), pitch_um) in image_table, r["case"]
+    largest_mm = max(float(r[f"{q}_{a}_mm"]) for r in rows for q in ("measured", "predicted_covariance") for a in "XYZ")
+    assert f"measured X / Y / Z ({'µm' if largest_mm < 0.1 else 'mm'})" in image_table
+    # numbers never wrap inside a cell
+    assert "td{white-space:nowrap}" in dom.stdout.replace(" ", "")
     shot = tmp_path / "shot.png"
     subprocess.run([browser, *flags, "--window-size=1400,2400", f"--screenshot={shot}", page],
                    capture_output=True, timeout=120, check=True)  # fmt: skip

@@ -28,10 +28,9 @@ TINY = {
     "cases": [
         {"name": "good", "camera": "small",
          "stations": [{"position_m": [11.4, 8, 1]}, {"position_m": [12.0, 8, 1]}]},
-        # looking away from the object: nothing to detect, so the case fails in the compare stage
+        # looking past the object, 100 m to its side: nothing to detect, so the case fails in the compare stage
         {"name": "blind", "camera": "small",
-         "stations": [{"position_m": [11.4, 8, 1], "rotation_deg": [0, 180, 0]},
-                      {"position_m": [12.0, 8, 1], "rotation_deg": [0, 180, 0]}]},
+         "stations": [{"position_m": [111.4, 8, 1]}, {"position_m": [112.0, 8, 1]}]},
     ],
 }  # fmt: skip
 
@@ -127,6 +126,16 @@ def test_a_failing_case_does_not_stop_the_others(tiny_run):
 
 
 @pytest.mark.slow
+def test_a_finished_run_shows_every_photograph_detected(tiny_config, tiny_run):
+    from pipeline.stages.case import run_progress
+
+    p = run_progress(tiny_run, load_config(tiny_config))
+    tables = list((tiny_run / "cases").glob("*/station*/detections*.csv"))
+    assert p.repetitions == (2, 2) and p.photos_done == len(tables) and p.photos_total == 8
+    assert p.cases_per_stage["predict"] == p.cases_per_stage["render"] == 2
+
+
+@pytest.mark.slow
 def test_dask_local_cluster(tiny_config, tiny_run, tmp_path):
     from distributed import LocalCluster
 
@@ -177,6 +186,44 @@ def test_a_re_run_gives_byte_identical_results(tiny_config, tiny_run, tmp_path):
     out = tmp_path / "again"
     shutil.copytree(tiny_run, out)
     run.main(load_config(tiny_config), out, show_progress=False)
+    for name in ("comparison.csv", "report.md"):
+        assert (out / name).read_bytes() == (tiny_run / name).read_bytes(), name
+
+
+def _kill_when(proc: subprocess.Popen, ready, deadline_s: float = 180.0) -> None:
+    """SIGKILL the run's whole process group as soon as ready() holds (polled every 20 ms)."""
+    deadline = time.time() + deadline_s
+    while proc.poll() is None and time.time() < deadline and not ready():
+        time.sleep(0.02)
+    assert proc.poll() is None, "the run ended before the moment it was to be killed at"
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait()
+
+
+@pytest.mark.slow
+def test_a_run_killed_during_render_and_during_detect_resumes_to_the_same_bytes(tiny_config, tiny_run, tmp_path):
+    """SIGKILL (no handler runs) while the good case renders its second photo, then while it detects, then a
+    resume to the end: comparison.csv and report.md are byte-identical to the uninterrupted run's."""
+    out = tmp_path / "run"
+    good = out / "cases" / "good"
+    moments = (
+        ("render", lambda: (good / "station1" / "render.json").is_file()),
+        ("detect", lambda: (good / "station1" / "detections.csv").is_file()),
+    )
+    for stage, ready in moments:
+        quiet = {"stdout": subprocess.DEVNULL, "stderr": subprocess.DEVNULL}
+        proc = subprocess.Popen(run_command(tiny_config, out, "--workers", "1"), cwd=REPO, start_new_session=True,
+                                **quiet)  # fmt: skip
+        try:
+            _kill_when(proc, ready)
+        finally:
+            if proc.poll() is None:
+                os.killpg(proc.pid, signal.SIGKILL)
+                proc.wait()
+        assert not (good / "stages" / f"{stage}.json").is_file(), f"killed after the {stage} stage, not during it"
+    done = subprocess.run(run_command(tiny_config, out, "--workers", "1"), cwd=REPO, capture_output=True, text=True,
+                          timeout=300)  # fmt: skip
+    assert done.returncode == 1, done.stderr[-2000:]  # the blind case fails, as in the uninterrupted run
     for name in ("comparison.csv", "report.md"):
         assert (out / name).read_bytes() == (tiny_run / name).read_bytes(), name
 

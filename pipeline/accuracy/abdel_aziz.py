@@ -166,11 +166,15 @@ def integration_sigma_m(per_point_sigma: np.ndarray) -> np.ndarray:
 class SimulationResult:
     """rms_m: (3,) RMS over all points and trials of computed - true (X, Y, Z); se_m: (3,) its Monte Carlo
     standard error; trial_rms_m: (T, 3) the RMS over the points within each trial, i.e. what a study with a
-    single noise draw per point would have reported."""
+    single noise draw per point would have reported; n_nonpositive_parallax: how many of the T N simulated
+    parallaxes x1 - x2 came out <= 0 (the intersection at infinity or behind the stations). When any did, the noise
+    reaches the parallax: equations 4-6 then have no finite mean square (1/p of a normal p has none), and the RMS
+    is not an accuracy (predict_case leaves the simulation out)."""
 
     rms_m: np.ndarray
     se_m: np.ndarray
     trial_rms_m: np.ndarray
+    n_nonpositive_parallax: int = 0
 
 
 # Elements per chunk: small enough to stay in cache-friendly memory, large enough to amortise Python overhead.
@@ -187,8 +191,9 @@ def _simulate_chunk(
     base_m: float,
     c_mm: float,
     sigma_mm: float,
-) -> np.ndarray:
-    """(n_trials, 3) sum over points of squared errors (X, Y, Z) for a block of trials.
+) -> tuple[np.ndarray, int]:
+    """(n_trials, 3) sum over points of squared errors (X, Y, Z) for a block of trials, and how many of its noisy
+    parallaxes were <= 0.
 
     float32 with float64 sums: the rounding of a coordinate (~1e-7 relative) is four orders of magnitude
     below the errors simulated, and halving the memory traffic is what keeps 10,000 trials fast. The buffers
@@ -202,6 +207,7 @@ def _simulate_chunk(
     e2 *= f32(-sigma_mm)
     e2 += e1
     e2 -= x2_mm  # e2: noisy parallax p = x1 - x2
+    nonpositive = int(np.count_nonzero(e2 <= 0)) if e2.min() <= 0 else 0  # min: one pass; count: only when some
     np.reciprocal(e2, out=e2)  # e2: 1 / p
     out = np.empty((n_trials, 3))
     e1 *= e2
@@ -217,7 +223,7 @@ def _simulate_chunk(
     e2 *= f32(base_m * c_mm)  # e2: Y0 - Y = B c / p  (equation 6)
     e2 -= true_rel_m[1]
     out[:, 1] = np.einsum("ij,ij->i", e2, e2, dtype=np.float64)
-    return out
+    return out, nonpositive
 
 
 def simulate_normal_case(
@@ -251,17 +257,20 @@ def simulate_normal_case(
     seeds = seed.spawn(len(sizes))
     workers = workers or min(2, os.cpu_count() or 1)
 
-    def run(i: int) -> np.ndarray:
-        return _simulate_chunk(seeds[i], sizes[i], x1, x2, zsum, true_rel_m, base_m, c_mm, sigma_mm)
+    def run(i: int) -> tuple[np.ndarray, int]:
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):  # a parallax <= 0 is counted instead
+            return _simulate_chunk(seeds[i], sizes[i], x1, x2, zsum, true_rel_m, base_m, c_mm, sigma_mm)
 
     if workers == 1:
         parts = [run(i) for i in range(len(sizes))]
     else:
         with ThreadPoolExecutor(workers) as pool:
             parts = list(pool.map(run, range(len(sizes))))
-    sq = np.concatenate(parts) / n  # (T, 3) mean squared error within each trial
-    mse = sq.mean(axis=0)
-    rms = np.sqrt(mse)
-    # delta method: se(sqrt(m)) = se(m) / (2 sqrt(m))
-    se = sq.std(axis=0, ddof=1) / np.sqrt(trials) / (2 * rms)
-    return SimulationResult(rms_m=rms, se_m=se, trial_rms_m=np.sqrt(sq))
+    sq = np.concatenate([p for p, _ in parts]) / n  # (T, 3) mean squared error within each trial
+    with np.errstate(invalid="ignore", over="ignore"):  # inf where a parallax was <= 0: counted, not warned
+        mse = sq.mean(axis=0)
+        rms = np.sqrt(mse)
+        # delta method: se(sqrt(m)) = se(m) / (2 sqrt(m))
+        se = sq.std(axis=0, ddof=1) / np.sqrt(trials) / (2 * rms)
+    return SimulationResult(rms_m=rms, se_m=se, trial_rms_m=np.sqrt(sq),
+                            n_nonpositive_parallax=sum(k for _, k in parts))  # fmt: skip

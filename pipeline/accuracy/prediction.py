@@ -11,14 +11,20 @@ import numpy as np
 from ..camera.exposure import case_exposures, is_normal_case
 from ..config import AXES, CaseConfig, Config, PublishedCase
 from ..detect.settings import DEFAULT_SETTINGS as DETECTOR  # whose margins decide what is measurable
+from ..errors import AdjustmentError, PipelineError
 from ..testfield.grid import TestObject, build_test_object
 from ..testfield.plates import plate_layout
-from ..testfield.visibility import StereoMeasurability, stereo_measurability, stereo_view
+from ..testfield.visibility import REASONS, StereoMeasurability, stereo_measurability, stereo_view
 from . import abdel_aziz as accuracy
+from .abdel_aziz import SQRT2
 from .covariance import intersection_covariance_m2, rms_sigma_m
 
 # Methods in the order they appear in comparison.csv and the report.
 METHODS = ("present", "proposed", "integration", "simulation", "covariance")
+# Two rays whose lines meet at an angle of sine below this do not fix a point: the normal matrix A^T A of its
+# intersection has a condition number of about 4 / sine^2 (4e12 here), beyond which its inverse loses the digits
+# that sigma^2 (A^T A)^-1 reports. Only a target on the line through both stations comes near it.
+MIN_RAY_SINE = 1e-6
 
 
 @dataclass(frozen=True)
@@ -64,6 +70,38 @@ def _coverage_on_plane(obj: TestObject, visible: np.ndarray, plane: int, station
     )
 
 
+def check_intersections(case: CaseConfig, obj: TestObject, ids: np.ndarray, e1, e2) -> None:
+    """Raise AdjustmentError naming the case and the cause when a target among `ids` (those a prediction uses)
+    has its two rays on one line: it lies on the line through both stations (beyond them, or between two cameras
+    facing each other), where the intersection, and with it every model's sigma, is undetermined."""
+    p = obj.points_m[ids]
+    u, v = p - e1.position_m, p - e2.position_m
+    sine = np.linalg.norm(np.cross(u, v), axis=1) / (np.linalg.norm(u, axis=1) * np.linalg.norm(v, axis=1))
+    bad = np.flatnonzero(~(sine >= MIN_RAY_SINE))
+    if len(bad):
+        k = int(ids[bad[0]])
+        where = ", ".join(f"{x:g}" for x in obj.points_m[k])
+        raise AdjustmentError(
+            f"case {case.name!r}: expected the two rays of every target seen on both photos to meet at an angle "
+            f"(sine >= {MIN_RAY_SINE:g}), found {len(bad)} target(s) on the line through both stations, e.g. "
+            f"target {k} (plane {int(obj.plane[k]) + 1}, at [{where}] m, sine {sine[bad[0]]:.2g}): its intersection "
+            "is undetermined (singular normal matrix); fix: move a station off that line, so that the base runs "
+            "across the viewing direction (along X in the normal case)"
+        )
+
+
+def _rigorous_sigma_mm(case: CaseConfig, jacobians: list[np.ndarray], sigma_mm: float, what: str) -> np.ndarray:
+    """(3,) RMS sigma (mm) of the least-squares intersection (covariance.py), refused when it is not finite and
+    positive (a normal matrix singular to rounding: check_intersections keeps the geometry away from it)."""
+    out = rms_sigma_m(intersection_covariance_m2(jacobians, sigma_mm)) * 1e3
+    if not np.all(np.isfinite(out) & (out > 0)):
+        raise AdjustmentError(
+            f"case {case.name!r}: expected a finite, positive rigorous sigma over {what}, found {out.tolist()} mm "
+            "(a normal matrix singular to rounding); fix: widen the base or bring the stations nearer the object"
+        )
+    return out
+
+
 def predict_case(
     config: Config,
     case: CaseConfig,
@@ -92,11 +130,12 @@ def predict_case(
     else:
         meas = stereo_measurability(obj, e1, e2, plate_layout(config.test_object), DETECTOR.edge_margin_px,
                                     DETECTOR.min_marker_side_px)  # fmt: skip
+        check_intersections(case, obj, np.flatnonzero(meas.measurable), e1, e2)
         mpts = obj.points_m[meas.measurable]
         mcov = np.full(3, np.nan)
         if len(mpts):
             jac = [e1.film_jacobian_mm_per_m(mpts), e2.film_jacobian_mm_per_m(mpts)]
-            mcov = rms_sigma_m(intersection_covariance_m2(jac, sigma_mm)) * 1e3
+            mcov = _rigorous_sigma_mm(case, jac, sigma_mm, "the measurable targets")
         extra = {"measurable": meas, "measurable_covariance_mm": mcov,
                  "measurable_reasons": meas.reason_counts(obj.plane, obj.n_planes)}  # fmt: skip
     c_mm = e1.c_mm
@@ -112,8 +151,9 @@ def predict_case(
             single_trial_rms_mm=None, centre_distance_m=float("nan"), coverage_m=None, notes=tuple(notes), **common,
         )  # fmt: skip
 
-    cov = intersection_covariance_m2([e1.film_jacobian_mm_per_m(pts), e2.film_jacobian_mm_per_m(pts)], sigma_mm)
-    out["covariance"] = rms_sigma_m(cov) * 1e3
+    check_intersections(case, obj, np.flatnonzero(view.visible), e1, e2)
+    jac = [e1.film_jacobian_mm_per_m(pts), e2.film_jacobian_mm_per_m(pts)]
+    out["covariance"] = _rigorous_sigma_mm(case, jac, sigma_mm, "the targets covered on both photos")
 
     if not is_normal_case(e1, e2):
         notes.append(
@@ -169,6 +209,19 @@ def predict_case(
         view.film1_mm[view.visible], view.film2_mm[view.visible], rel, base_m, c_mm, sigma_mm,
         config.simulation.trials, seed, workers,
     )  # fmt: skip
+    if sim.n_nonpositive_parallax or not np.isfinite(sim.rms_m).all():
+        p_min = float((view.film1_mm[view.visible, 0] - view.film2_mm[view.visible, 0]).min())
+        notes.append(
+            f"the image noise reaches the parallax: {sim.n_nonpositive_parallax} of the "
+            f"{config.simulation.trials * len(pts)} simulated parallaxes x1 - x2 came out <= 0 (the smallest true "
+            f"parallax is {p_min:.3g} mm against a noise of {SQRT2 * sigma_mm:.3g} mm), where equations 4-6 have no "
+            "finite mean square; the simulation is not given (fix: a longer base or a nearer object)"
+        )
+        return CaseResult(
+            sigma_mm=out, simulation_se_mm=_nan3(), single_trial_band_mm=np.full((2, 3), np.nan),
+            single_trial_rms_mm=None, centre_distance_m=yc, coverage_m=coverage, notes=tuple(notes),
+            proposed_with_paper_counts_mm=pro_paper_counts, proposed_with_paper_inputs_mm=pro_paper_inputs, **common,
+        )  # fmt: skip
     out["simulation"] = sim.rms_m * 1e3
     band = np.percentile(sim.trial_rms_m, [2.5, 97.5], axis=0) * 1e3
 
@@ -192,13 +245,22 @@ def case_seed(config: Config, index: int) -> np.random.SeedSequence:
 
 
 def predict(
-    config: Config, workers: int | None = None, progress: Callable[[str], None] | None = None
-) -> list[CaseResult]:
-    """All cases of a config, in order. `progress(case_name)` is called after each case."""
+    config: Config, workers: int | None = None, progress: Callable[[str], None] | None = None,
+    failed: dict[str, str] | None = None,
+) -> list[CaseResult]:  # fmt: skip
+    """All cases of a config, in order. `progress(case_name)` is called after each case. A case that cannot be
+    predicted (a PipelineError: its geometry is singular) raises, unless `failed` is given: then it is left out of
+    the list, its "ErrorClass: message" is stored under its name, and the other cases go on."""
     obj = build_test_object(config.test_object)
+    plate_layout(config.test_object)  # plates that overlap are the whole test object's error (a ConfigError)
     results = []
     for i, case in enumerate(config.cases):
-        results.append(predict_case(config, case, obj, case_seed(config, i), workers))
+        try:
+            results.append(predict_case(config, case, obj, case_seed(config, i), workers))
+        except PipelineError as exc:
+            if failed is None:
+                raise
+            failed[case.name] = f"{type(exc).__name__}: {exc}"
         if progress is not None:
             progress(case.name)
     return results
@@ -227,6 +289,11 @@ def comparison_rows(results: list[CaseResult]) -> list[dict[str, object]]:
                     row[f"paper_n_plane{k}"] = int(n)
         rows.append(row)
     return rows
+
+
+# visibility.csv's columns, in visibility_rows' order (the header of a table with no rows)
+VISIBILITY_COLUMNS = ("case", "plane", "n_covered", "n_measurable", *("n_" + r.replace(" ", "_") for r in REASONS),
+                      *(f"measurable_covariance_{a}_mm" for a in AXES))  # fmt: skip
 
 
 def visibility_rows(results: list[CaseResult]) -> list[dict[str, object]]:

@@ -7,7 +7,8 @@ import numpy as np
 from ..compare.precision import FLAG_P
 from ..compare.statistics import calibration
 from ..config import AXES, Config
-from .markdown import counts_text as _counts
+from .headline import MODES, headline_markdown
+from .markdown import length_unit, lengths, sigma_um_px
 from .markdown import number as _f
 from .orientation import orientation_markdown
 
@@ -99,23 +100,32 @@ def _agreement(rows, mode: str) -> list[str]:
     return [text + ".", ""]
 
 
-def _mode_table(outcomes, mode: str) -> list[str]:
+def _pitch_um(config: Config, case_name: str) -> float:
+    """The pixel pitch (µm) of the camera of the case named case_name: the σ's in px beside µm."""
+    case = next(c for c in config.cases if c.name == case_name)
+    return float(config.camera(case.camera).pixel_pitch_um)
+
+
+def _mode_table(config: Config, outcomes, mode: str) -> list[str]:
     rows = [o for o in outcomes if o.ok and mode in o.modes]
     if not rows:
         return []
-    out = [f"### {MODE_TEXT[mode]}", ""]
+    out = [f"### {mode} mode {{#verdicts-{mode}}}", "", MODE_TEXT[mode][0].upper() + MODE_TEXT[mode][1:] + ".", ""]
+    # one unit for the measured and predicted columns, so that they read against each other digit by digit
+    unit, factor = length_unit([[o.modes[mode].measured_mm, o.modes[mode].predicted_mm["covariance"]] for o in rows])
     out.append(
-        "| case | points × reps | σ used (µm) | σ vs truth (µm) | measured X / Y / Z (mm) | covariance X / Y / Z (mm) "
+        f"| case | points × reps | σ used | σ vs truth | measured X / Y / Z ({unit}) | covariance X / Y / Z ({unit}) "
         "| measured / covariance | 95 % interval per axis | joint 95 % interval | p | verdict |"
     )
     out.append("|---|---|---|---|---|---|---|---|---|---|---|")
     for o in rows:
         m = o.modes[mode]
         v = m.verdict
+        pitch = _pitch_um(config, o.name)
         out.append(
-            f"| {o.name} | {m.n_points} × {m.repetitions} | {m.sigma_image_um:.3f} | {m.sigma_image_truth_um:.3f} | "
-            f"{' / '.join(_f(x, 3) for x in m.measured_mm)} | "
-            f"{' / '.join(_f(x, 3) for x in m.predicted_mm['covariance'])} | "
+            f"| {o.name} | {m.n_points} × {m.repetitions} | {sigma_um_px(m.sigma_image_um, pitch)} | "
+            f"{sigma_um_px(m.sigma_image_truth_um, pitch)} | {lengths(m.measured_mm, factor)} | "
+            f"{lengths(m.predicted_mm['covariance'], factor)} | "
             f"{' / '.join(_f(x, 3) for x in v.ratio)} | "
             f"{' / '.join(f'{a:.2f}–{b:.2f}' for a, b in zip(v.lo, v.hi))} | "
             f"{' / '.join(f'{a:.2f}–{b:.2f}' for a, b in zip(v.joint_lo, v.joint_hi))} | "
@@ -124,7 +134,7 @@ def _mode_table(outcomes, mode: str) -> list[str]:
     out.append("")
     checked = [o for o in rows if o.modes[mode].precision is not None]
     if checked:
-        out.extend(_precision_table(checked, mode))
+        out.extend(_precision_table(config, checked, mode))
     if len(rows) >= 2:
         cal = calibration(np.array([o.modes[mode].verdict.p_value for o in rows]))
         out.append(
@@ -150,14 +160,16 @@ def _mode_table(outcomes, mode: str) -> list[str]:
     return out
 
 
-def run_markdown(config: Config, outcomes, figure_names: list[tuple[str, str]]) -> str:
-    """The closed-loop report: Table 1 extended with measured columns, per-mode verdicts, failures, figures.
+def run_markdown(config: Config, outcomes, figure_names: list[tuple[str, str, str]]) -> str:
+    """The closed-loop report: the headline, Table 1 extended with measured columns, per-plane counts, per-mode
+    verdicts, failures, figures; each section and figure with a stable HTML id (`{#id}`, report/elements.py).
 
-    outcomes: run.CaseOutcome list; figure_names: (file name under figures/, caption).
+    outcomes: run.CaseOutcome list; figure_names: (file name under figures/, caption, element id).
     """
     ok = [o for o in outcomes if o.ok]
     failed = [o for o in outcomes if not o.ok]
     out = [f"# Measured against predicted accuracy: {config.name}", ""]
+    out.extend(headline_markdown(outcomes))
     out.append(
         f"{len(ok)} of {len(outcomes)} cases finished. Measured = RMS of triangulated (least-squares intersection) "
         "minus true coordinates over the targets detected on both photos, pooled over repetitions. The 95 % "
@@ -165,54 +177,84 @@ def run_markdown(config: Config, outcomes, figure_names: list[tuple[str, str]]) 
     )
     out.append("")
     if ok:
-        out.append("## Table 1 extended (σ in mm; predictions at the configured image σ)")
+        out.extend(_table1(config, ok))
+        out.extend(_count_section(config, ok))
+        out.append("## Verdicts {#verdicts}")
         out.append("")
-        out.append("| case | camera | paper Sim X / Y / Z | simulation | covariance | measured (image) | "
-                   "measured (comparator) |")  # fmt: skip
-        out.append("|---|---|---|---|---|---|---|")
-        for o in ok:
-            p = o.prediction
-            pub = p.published
-            sim_pub = " / ".join(_f(v, 1) for v in pub.sim_mm) if pub is not None and pub.sim_mm else "–"
-            meas = {md: " / ".join(_f(x, 3) for x in o.modes[md].measured_mm) if md in o.modes else "–"
-                    for md in ("image", "comparator")}  # fmt: skip
-            out.append(
-                f"| {o.name} | {p.camera} | {sim_pub} | {' / '.join(_f(x) for x in p.sigma_mm['simulation'])} | "
-                f"{' / '.join(_f(x) for x in p.sigma_mm['covariance'])} | {meas['image']} | {meas['comparator']} |"
-            )
-        out.append("")
-        out.extend(_count_section(ok))
-        out.append("## Verdicts")
-        out.append("")
-        for mode in ("comparator", "image"):
-            out.extend(_mode_table(outcomes, mode))
+        for mode in MODES:
+            out.extend(_mode_table(config, outcomes, mode))
         out.extend(orientation_markdown(ok))
     if failed:
-        out.append("## Failed cases")
+        out.append("## Failed cases {#failed-cases}")
         out.append("")
         for o in failed:
             out.append(f"- case {o.name}: {o.error}")
         out.append("")
     if figure_names:
-        out.append("## Figures")
+        out.append("## Figures {#figures}")
         out.append("")
-        for name, caption in figure_names:
-            out.append(f"![{caption}](figures/{name})")
+        for name, caption, element_id in figure_names:
+            out.append(f"![{caption}](figures/{name}){{#{element_id}}}")
             out.append("")
     return "\n".join(out).rstrip() + "\n"
 
 
-def _count_section(ok) -> list[str]:
-    """Predicted measurable against detected targets per plane, every difference listed with its reason."""
+def _table1(config: Config, ok) -> list[str]:
+    """Table 1 with the measured columns: the predictions and comparator mode at the configured σ, image mode at
+    the detector's own σ with the covariance prediction at it (the image columns sit beside their own prediction,
+    not beside one made for a σ hundreds of times larger). Each group in the unit that keeps 3 digits."""
+    sigma_um = config.image_sigma_um
+    pitches = {o.prediction.camera: _pitch_um(config, o.name) for o in ok}
+    in_px = ", ".join(f"{sigma_um / pitch:.3g} px on {cam}" for cam, pitch in pitches.items())
+    comp = [o.modes["comparator"].measured_mm for o in ok if "comparator" in o.modes]
+    unit, factor = length_unit([[o.prediction.sigma_mm[m] for m in ("simulation", "covariance")] for o in ok] + comp)
+    image = [o for o in ok if "image" in o.modes]
+    i_unit, i_factor = length_unit([[o.modes["image"].measured_mm, o.modes["image"].predicted_mm["covariance"]]
+                                    for o in image] or [[1.0]])  # fmt: skip
+    out = ["## Table 1 extended {#table-1}", "",
+           f"Predictions and comparator mode at the configured image σ = {sigma_um:g} µm ({in_px}); image mode at "
+           "the detector's own σ, beside the covariance prediction at that σ.", "",
+           f"| case | camera | paper Sim X / Y / Z (mm) | simulation ({unit}) | covariance ({unit}) | measured, "
+           f"comparator ({unit}) | image mode σ | measured, image ({i_unit}) | covariance, image ({i_unit}) |",
+           "|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
+    for o in ok:
+        p = o.prediction
+        pub = p.published
+        sim_pub = " / ".join(_f(v, 1) for v in pub.sim_mm) if pub is not None and pub.sim_mm else "–"
+        c = lengths(o.modes["comparator"].measured_mm, factor) if "comparator" in o.modes else "–"
+        if "image" in o.modes:
+            m = o.modes["image"]
+            i_sigma = sigma_um_px(m.sigma_image_um, _pitch_um(config, o.name))
+            i_meas, i_pred = lengths(m.measured_mm, i_factor), lengths(m.predicted_mm["covariance"], i_factor)
+        else:
+            i_sigma = i_meas = i_pred = "–"
+        out.append(
+            f"| {o.name} | {p.camera} | {sim_pub} | {lengths(p.sigma_mm['simulation'], factor)} | "
+            f"{lengths(p.sigma_mm['covariance'], factor)} | {c} | {i_sigma} | {i_meas} | {i_pred} |"
+        )
+    out.append("")
+    return out
+
+
+def _count_section(config: Config, ok) -> list[str]:
+    """Per plane: the paper's covered count, the predicted measurable and the detected targets; every difference
+    between the last two listed with its reason."""
     rows = [o for o in ok if o.n_detected_per_plane is not None and o.prediction.measurable is not None]
     if not rows:
         return []
-    out = ["## Targets: predicted measurable against detected on both photos", "",
-           "| case | predicted per plane | detected per plane | equal |", "|---|---|---|---|"]  # fmt: skip
+    planes = config.test_object.planes_y_m
+    out = ["## Targets per plane: predicted against detected {#counts-per-plane}", "",
+           "Each cell: covered (the paper's coverage test) / predicted measurable (plate on both sensors, marker "
+           "decodable, unoccluded) / detected on both photos.", "",
+           "| case | " + " | ".join(f"plane {k + 1} (Y = {y:g} m)" for k, y in enumerate(planes))
+           + " | all planes | predicted = detected |",
+           "|---" * (len(planes) + 3) + "|"]  # fmt: skip
     for o in rows:
-        pred, det = o.prediction.measurable.n_per_plane, o.n_detected_per_plane
+        cov, pred, det = o.prediction.n_per_plane, o.prediction.measurable.n_per_plane, o.n_detected_per_plane
+        cells = [f"{int(a)} / {int(b)} / {int(c)}" for a, b, c in zip(cov, pred, det)]
+        total = f"{int(np.sum(cov))} / {int(np.sum(pred))} / {int(np.sum(det))}"
         same = "yes" if np.array_equal(pred, det) else f"no ({len(o.count_differences)} targets differ)"
-        out.append(f"| {o.name} | {_counts(pred)} | {_counts(det)} | {same} |")
+        out.append(f"| {o.name} | " + " | ".join(cells) + f" | {total} | {same} |")
     out.append("")
     for o in rows:
         if o.count_differences:
@@ -223,7 +265,7 @@ def _count_section(ok) -> list[str]:
     return out
 
 
-def _precision_table(rows, mode: str) -> list[str]:
+def _precision_table(config: Config, rows, mode: str) -> list[str]:
     """σ̂ beside the detector's own σ and the error against truth, each ratio with its 95 % interval, the
     systematic-residual test, and every flag (compare/precision.py)."""
 
@@ -237,7 +279,7 @@ def _precision_table(rows, mode: str) -> list[str]:
         "(x / z, with its 95 % interval), which the residuals cannot see, and measured / the covariance prediction "
         f"that includes it. Flags at p < {FLAG_P:g}.",
         "",
-        "| case | σ̂ (µm) | detector σ (µm) | vs truth (µm) | σ̂ / detector | truth / detector "
+        "| case | σ̂ | detector σ | vs truth | σ̂ / detector | truth / detector "
         "| mean residual (µm), p | photo r x / z | measured / covariance with r | flags |",
         "|---|---|---|---|---|---|---|---|---|---|",
     ]  # fmt: skip
@@ -249,8 +291,10 @@ def _precision_table(rows, mode: str) -> list[str]:
         else:
             r_text = " / ".join(f"{c.r[k]:+.3f} ({c.lo[k]:+.2f}–{c.hi[k]:+.2f})" for k in range(2))
             with_r = " / ".join(f"{x:.3f}" for x in m.measured_mm / c.predicted_mm)
+        pitch = _pitch_um(config, o.name)
         out.append(
-            f"| {o.name} | {pc.sigma_hat_um:.4f} | {_f(pc.sigma_claimed_um, 4)} | {_f(pc.sigma_truth_um, 4)} | "
+            f"| {o.name} | {sigma_um_px(pc.sigma_hat_um, pitch)} | {sigma_um_px(pc.sigma_claimed_um, pitch)} | "
+            f"{sigma_um_px(pc.sigma_truth_um, pitch)} | "
             f"{ratio(pc.hat_over_claimed)} | {ratio(pc.truth_over_claimed)} | {pc.mean_residual_um:.5f}, "
             f"{pc.mean_residual_p:.2g} | {r_text} | {with_r} | {'; '.join(pc.flags + _correlation_flags(m)) or '–'} |"
         )

@@ -14,32 +14,44 @@ AXES = ("X", "Y", "Z")
 COLOURS = ("tab:blue", "tab:orange", "tab:green")
 
 
-def _png(fig) -> bytes:
+def png_bytes(fig, dpi: int = 110) -> bytes:
+    """The figure as PNG bytes, then closed. No Software entry: the same figure gives the same bytes whatever
+    matplotlib wrote it (Agg writes no date)."""
     buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=110, bbox_inches="tight")
+    fig.savefig(buf, format="png", dpi=dpi, bbox_inches="tight", metadata={"Software": None})
     plt.close(fig)
     return buf.getvalue()
 
 
-def ratio_plot(cases: list[str], ratio: np.ndarray, lo: np.ndarray, hi: np.ndarray, title: str) -> bytes:
-    """Measured / predicted per case and axis with the 95 % interval under the prediction.
+def ratio_plot(cases: list[str], ratio: np.ndarray, lo: np.ndarray, hi: np.ndarray, title: str,
+               band: tuple[float, float] | None = None) -> bytes:  # fmt: skip
+    """Measured / predicted per case and axis with the 95 % interval under the prediction, and the acceptance
+    band (lo, hi) shaded across the plot.
 
-    ratio, lo, hi: (C, 3). The interval is drawn around 1 (where the ratio should fall), the ratio as a point.
+    ratio, lo, hi: (C, 3). The interval is drawn around 1 (where the ratio should fall when the prediction is
+    right), the ratio as a point, hollow when it lies outside its interval.
     """
-    fig, ax = plt.subplots(figsize=(max(6.0, 0.45 * len(cases) + 2), 3.6))
+    fig, ax = plt.subplots(figsize=(max(6.0, 0.45 * len(cases) + 2), 3.8))
     x = np.arange(len(cases))
+    if band is not None:
+        ax.axhspan(band[0], band[1], color="tab:green", alpha=0.10, lw=0,
+                   label=f"agreement band {band[0]:.2f}–{band[1]:.2f}")  # fmt: skip
     for k, (axis, col) in enumerate(zip(AXES, COLOURS)):
         off = (k - 1) * 0.22
         ax.vlines(x + off, lo[:, k], hi[:, k], color=col, alpha=0.35, lw=5)
-        ax.plot(x + off, ratio[:, k], "o", color=col, ms=4, label=f"σ{axis}")
+        inside = (ratio[:, k] >= lo[:, k]) & (ratio[:, k] <= hi[:, k])
+        ax.plot(x[inside] + off, ratio[inside, k], "o", color=col, ms=4, label=f"σ{axis} measured / predicted")
+        ax.plot(x[~inside] + off, ratio[~inside, k], "o", mfc="white", mec=col, mew=1.5, ms=5)
+    ax.vlines([], [], [], color="0.55", alpha=0.6, lw=5, label="95 % interval under the prediction (per axis)")
+    ax.plot([], [], "o", mfc="white", mec="0.3", mew=1.5, ms=5, label="outside its interval")
     ax.axhline(1.0, color="k", lw=0.8)
     ax.set_xticks(x, cases)
     ax.set_xlabel("case")
     ax.set_ylabel("measured / predicted")
     ax.set_title(title)
-    ax.legend(ncol=3, fontsize=8)
+    ax.legend(ncol=3, fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.18), frameon=False)
     ax.grid(alpha=0.3)
-    return _png(fig)
+    return png_bytes(fig)
 
 
 def error_vectors(points_m: np.ndarray, errors_mm: np.ndarray, plane: np.ndarray, planes_y_m, title: str) -> bytes:
@@ -65,7 +77,7 @@ def error_vectors(points_m: np.ndarray, errors_mm: np.ndarray, plane: np.ndarray
     if plane.size:
         fig.colorbar(q, ax=axs[0].tolist(), label="Y error (mm)")
     fig.suptitle(f"{title}: arrows = (X, Z) error, {scale:.2g} mm ≈ 0.8 m")
-    return _png(fig)
+    return png_bytes(fig)
 
 
 def residual_histogram(residuals_um: np.ndarray, sigma_um: float, title: str) -> bytes:
@@ -82,7 +94,7 @@ def residual_histogram(residuals_um: np.ndarray, sigma_um: float, title: str) ->
     ax.set_ylabel("density")
     ax.set_title(title)
     ax.legend(fontsize=8)
-    return _png(fig)
+    return png_bytes(fig)
 
 
 def orientation_map(grid_x_m, grid_z_m, m_plan_mm, m_height_mm, control_xz_m, check_xz_m, check_errors_mm,
@@ -116,4 +128,4 @@ def orientation_map(grid_x_m, grid_z_m, m_plan_mm, m_height_mm, control_xz_m, ch
         ax.plot(control_xz_m[:, 0], control_xz_m[:, 1], "^", color="tab:red", ms=8, zorder=4, label="control")
     ax_p.legend(fontsize=7, loc="upper right")
     fig.suptitle(title)
-    return _png(fig)
+    return png_bytes(fig)

@@ -99,10 +99,13 @@ def _explain(config: Config, r: CaseResult, case_index: int) -> list[str]:
             )
         case = config.cases[case_index]
         cam = config.camera(case.camera)
-        base = case.stations[1].position_m[0] - case.stations[0].position_m[0]
-        yc_pub = implied_centre_distance_m(pub.pro_mm[1], cam.principal_distance_mm, base, config.image_sigma_mm)
-        lo = implied_centre_distance_m(pub.pro_mm[1] - 0.05, cam.principal_distance_mm, base, config.image_sigma_mm)
-        hi = implied_centre_distance_m(pub.pro_mm[1] + 0.05, cam.principal_distance_mm, base, config.image_sigma_mm)
+        # the normal case's base; eq. 15 is in its length, whichever way round the stations are listed
+        base = abs(case.stations[1].position_m[0] - case.stations[0].position_m[0])
+        c_mm, sigma_mm = cam.principal_distance_mm, config.image_sigma_mm
+        yc_pub = implied_centre_distance_m(pub.pro_mm[1], c_mm, base, sigma_mm)
+        # a printed sigma below its own rounding (0.05 mm) bounds Yc from below by 0 only
+        lo = implied_centre_distance_m(max(pub.pro_mm[1] - 0.05, 0.0), c_mm, base, sigma_mm)
+        hi = implied_centre_distance_m(pub.pro_mm[1] + 0.05, c_mm, base, sigma_mm)
         lines.append(
             f"the printed Pro σY {pub.pro_mm[1]} mm implies Yc = {yc_pub:.2f} m ({lo:.2f}–{hi:.2f} m for the printed "
             f"rounding); ours is {r.centre_distance_m:.2f} m"

@@ -76,18 +76,36 @@ def _stamp(folder: Path, stage: str, record: dict) -> None:
     runfolder.write_text(folder / "stages" / f"{stage}.json", json.dumps(record, indent=2) + "\n")
 
 
-def finished_stages(run_dir: Path, config: Config) -> dict[str, int]:
-    """How many cases have finished each stage (read from the stamps; works for any executor). A case with known
-    orientation has nothing to orient: it counts as oriented once detected."""
+def run_progress(run_dir: Path, config: Config) -> runfolder.RunProgress:
+    """Where a run stands, read from the stamps (works for any executor): cases per finished stage, and the
+    image-mode photographs detected against those to come. A case with known orientation has nothing to orient:
+    it counts as oriented once detected."""
     stages = stages_of(config)
     counts = dict.fromkeys(stages, 0)
+    done, repetitions = 0, []
     for i, case in enumerate(config.cases):
-        stamps = case_dir(run_dir, config, i) / "stages"
+        folder = case_dir(run_dir, config, i)
+        stamps = folder / runfolder.STAGES_DIR
         for stage in stages:
             own = "detect" if stage == ORIENT_STAGE and not case.orientation.from_photos else stage
             if (stamps / f"{own}.json").is_file():
                 counts[stage] += 1
-    return counts
+        repetitions.append(_decided_repetitions(config, stamps))
+        done += sum(len(list((folder / cache.exposure_name(ei) / runfolder.STAGES_DIR).glob("detections*.json")))
+                    for ei in range(2))  # fmt: skip
+    total = None if None in repetitions else 2 * sum(repetitions)
+    return runfolder.RunProgress(counts, done, total, tuple(repetitions))
+
+
+def _decided_repetitions(config: Config, stamps: Path) -> int | None:
+    """The case's image-mode repetitions: the config's number, or the one `image_repetitions: auto` chose once
+    the first pair was detected (None before)."""
+    if config.render.sensor.is_identity:
+        return 1
+    if config.compare.image_repetitions != "auto":
+        return int(config.compare.image_repetitions)
+    path = stamps / runfolder.REPETITIONS_JSON
+    return int(json.loads(path.read_text(encoding="utf-8"))["image_repetitions"]) if path.is_file() else None
 
 
 @functools.lru_cache(maxsize=4)
@@ -194,6 +212,9 @@ def _stage_detect(config: Config, ci: int, folder: Path, get_renderer) -> tuple[
 
     obs = [observations([table(n, 0) for n in names])]
     reps = 1 if config.render.sensor.is_identity else image_repetitions(config, ci, obs[0], obj)
+    if config.compare.image_repetitions == "auto":  # for the run's progress (run_progress)
+        runfolder.write_text(folder / runfolder.STAGES_DIR / runfolder.REPETITIONS_JSON,
+                             json.dumps({"image_repetitions": reps}) + "\n")  # fmt: skip
     obs.extend(observations([table(n, k) for n in names]) for k in range(1, reps))
     return obs, tracing_s
 

@@ -9,7 +9,6 @@ import shutil
 import time
 from pathlib import Path
 
-import numpy as np
 import yaml
 
 from .. import runfolder
@@ -18,12 +17,10 @@ from ..config import Config
 from ..detect.bound import noise_model
 from ..detect.precision import report_markdown
 from ..errors import PipelineError, RunFolderError
-from ..report import figures
-from ..report.closed_loop import mode_columns, run_markdown
-from ..report.html import markdown_to_html
-from ..report.orientation import orientation_columns, orientation_figure
-from ..testfield.grid import build_test_object
-from .case import CaseOutcome, case_dir, finished_stages, run_case, stages_of
+from ..report.closed_loop import mode_columns
+from ..report.orientation import orientation_columns
+from .case import CaseOutcome, case_dir, run_case, run_progress, stages_of
+from .report import write_run_report
 
 
 def prepare_run_dir(config: Config, path: Path, overwrite: bool) -> Path:
@@ -132,7 +129,7 @@ def _run_locked(config: Config, run_dir: Path, workers: int, scheduler: str | No
         with runfolder.stage_bars(stages_of(config), len(config.cases), enabled=show_progress) as update:
             while True:
                 done, pending = wait(futures, timeout=0.5)
-                update(finished_stages(run_dir, config))
+                update(run_progress(run_dir, config))
                 if not pending:
                     break
         outcomes = [f.result() for f in futures]
@@ -177,7 +174,7 @@ def write_detect_summary(config: Config, run_dir: Path) -> None:
 
 
 def write_report(config: Config, run_dir: Path, outcomes: list[CaseOutcome]) -> None:
-    """comparison.csv, figures/, report.md and the self-contained report.html."""
+    """comparison.csv, detect_summary.csv, and the report: figures/, report.md, report.html (stages/report.py)."""
     rows = []
     for o in outcomes:
         row: dict[str, object] = {"case": o.name, "status": "ok" if o.ok else "failed"}
@@ -195,39 +192,4 @@ def write_report(config: Config, run_dir: Path, outcomes: list[CaseOutcome]) -> 
         rows.append(row)
     runfolder.write_csv(run_dir / runfolder.COMPARISON_CSV, rows)
     write_detect_summary(config, run_dir)
-
-    images: dict[str, bytes] = {}
-    captions: list[tuple[str, str]] = []
-    ok = [o for o in outcomes if o.ok]
-    for mode in ("comparator", "image"):
-        rs = [o for o in ok if mode in o.modes]
-        if rs:
-            v = [o.modes[mode].verdict for o in rs]
-            name = f"ratio_{mode}.png"
-            images[name] = figures.ratio_plot([o.name for o in rs], np.array([x.ratio for x in v]),
-                                              np.array([x.lo for x in v]), np.array([x.hi for x in v]),
-                                              f"{mode} mode: measured / covariance prediction")  # fmt: skip
-            captions.append((name, f"Predicted against measured per case, {mode} mode, with the 95 % interval"))
-    if ok:
-        obj = build_test_object(config.test_object)
-        o = max(ok, key=lambda x: x.modes["image"].n_points)
-        m = o.modes["image"]
-        name = f"error_vectors_case_{o.name}.png"
-        images[name] = figures.error_vectors(obj.points_m[m.ids], m.errors_mm, obj.plane[m.ids],
-                                             config.test_object.planes_y_m, f"case {o.name}, image mode")  # fmt: skip
-        captions.append((name, f"Triangulation errors over the three planes, case {o.name} (image mode)"))
-        res = np.concatenate([x.residuals_um for x in ok])
-        sig = float(np.sqrt(np.mean(res**2))) if res.size else 1.0
-        images["image_residuals.png"] = figures.residual_histogram(res, sig, "image residuals, all cases")
-        captions.append(("image_residuals.png", "Histogram of image residuals (detected − true), all cases"))
-    for o in ok:
-        if o.orientation is not None:
-            name = f"orientation_case_{o.name}.png"
-            images[name] = orientation_figure(o.orientation, f"case {o.name}")
-            captions.append((name, f"Orientation from the photos, case {o.name}: Hallert's predicted m over the "
-                                   "model beside the measured check-point errors (docs/orientation.md)"))  # fmt: skip
-    for name, data in images.items():
-        runfolder.write_bytes(run_dir / "figures" / name, data)
-    md = run_markdown(config, outcomes, captions)
-    runfolder.write_text(run_dir / runfolder.REPORT_MD, md)
-    runfolder.write_text(run_dir / runfolder.REPORT_HTML, markdown_to_html(md, images, f"{config.name}: report"))
+    write_run_report(config, run_dir, outcomes)

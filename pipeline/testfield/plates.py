@@ -104,8 +104,8 @@ def plate_layout(spec: TestObjectConfig, description: dict | None = None) -> Pla
         if n > 1 and extent >= step:
             raise ConfigError(
                 f"test_object.target_diameter_m: expected plates narrower than the {axis} grid step "
-                f"({step} m), found a plate {extent:.3f} m wide for a {d} m disc; fix: use a disc of at most "
-                f"{d * step / extent * 0.95:.3f} m or a coarser grid"
+                f"({step:g} m), found a plate {extent:.4g} m wide for a {d:g} m disc; fix: use a disc of at most "
+                f"{d * step / extent * 0.95:.3g} m or a coarser grid"
             )
     return layout
 
