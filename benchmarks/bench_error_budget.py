@@ -1,19 +1,22 @@
 """Where the detector's error against truth comes from, per photograph, in units of its own variance: prints
 figures, asserts nothing.
 
-    python benchmarks/bench_error_budget.py [CONFIG] [--case NAME] [--draws 30] [--out outputs/bench-budget]
+    python benchmarks/bench_error_budget.py [CONFIG] [--case NAME] [--draws 30] [--paired 4] [--out DIR]
 
 The case's photographs are rendered (ROI mode) and detected on `--draws` sensor-noise draws of the same
-noise-free render, then on the noise-free render itself with two further rim-pass seeds. Per target and axis,
-with s the detector's own sigma (RMS over the draws):
+noise-free render, then on two rim retraces of that render under common sensor noise. Per target and axis, with
+s the detector's own sigma (RMS over the draws):
 - total: mean e^2 / s^2 over targets and draws (e = detected - true); what image mode's ratios inherit;
 - within: the variance around each target's own mean over the draws, / s^2: the sensor noise, which is what the
   detector's sandwich covariance claims to describe (1 when it is honest);
 - fixed: the squared per-target mean error that every draw shares, / s^2 (its sampling part within / draws
   removed);
-- rim: the part of the fixed error that is the render's rim-pass sampling noise, from the noise-free detections
-  with two rim seeds (half the mean squared difference), / s^2. In a run every realisation retraces the rims,
-  so this part is new in each of them, but the detector cannot see it: the image carries it, not the sensor.
+- rim: the part of the fixed error that is the render's rim-pass sampling noise: the render's rims traced with two
+  further seeds, each given the same Gaussian sensor noise (same draws, at the sensor's variance), so that the
+  difference of the two detections is the rim noise alone as the detector's weighted fit sees it (half the mean
+  squared difference over `--paired` draws, / s^2). A noise-free fit weighs the pixels otherwise (no sensor noise
+  to estimate weights from) and shows ~0.6 of it. In a run every realisation retraces the rims, so this part is
+  new in each of them, but the detector's σ cannot know it: the image carries it, not the sensor.
 Standard errors are over the targets. Default: configs/modern_camera.yaml, case pinhole."""
 
 from __future__ import annotations
@@ -30,6 +33,7 @@ from pipeline.detect.table import read_truth
 from pipeline.imaging import sensor
 from pipeline.imaging.exr import read_exr
 from pipeline.imaging.render import cache
+from pipeline.imaging.sensor import sensor_variance
 from pipeline.stages import render
 from pipeline.stages.case import case_dir
 from pipeline.testfield.grid import build_test_object
@@ -46,7 +50,29 @@ def _errors(image, layout, n_targets, camera, truth_uv) -> dict[int, tuple[np.nd
             for d in res.detections if d.target_id in truth_uv}  # fmt: skip
 
 
-def budget(config, run_dir: Path, case_index: int, draws: int) -> list[dict]:
+def _rim_part(linear, exposure, windows, get_renderer, sensor_cfg, layout, n_targets, truth_uv, paired: int):
+    """(N, 2) per target: half the mean squared difference, over `paired` common sensor-noise draws, of the
+    detections on two rim retraces, / the detector's variance; and the target ids."""
+    retraced = []
+    for seed in RIM_SEEDS:
+        image = linear.copy()
+        get_renderer().retrace_rims(image, exposure, windows or None, seed)
+        retraced.append(image.astype(np.float64))
+    inside = np.zeros(linear.shape, dtype=bool)  # ROI mode: only the rendered windows carry signal and noise
+    for x0, y0, w, h, _ in windows or [(0, 0, linear.shape[1], linear.shape[0], -1)]:
+        inside[y0 : y0 + h, x0 : x0 + w] = True
+    rng = np.random.default_rng(0x5EED03)
+    diffs: dict[int, list[np.ndarray]] = {}
+    for _ in range(paired):
+        z = rng.standard_normal(linear.shape) * inside
+        a, b = (_errors((im + np.sqrt(sensor_variance(im, sensor_cfg)) * z).astype(np.float32), layout, n_targets,
+                        exposure.camera, truth_uv) for im in retraced)  # fmt: skip
+        for i in set(a) & set(b):
+            diffs.setdefault(i, []).append((a[i][0] - b[i][0]) ** 2 / 2 / a[i][1] ** 2)
+    return {i: np.mean(v, axis=0) for i, v in diffs.items()}
+
+
+def budget(config, run_dir: Path, case_index: int, draws: int, paired: int) -> list[dict]:
     """One row of figures per exposure of the case."""
     render.main(config, run_dir, roi=True, cases=[config.cases[case_index].name], show_progress=False)
     layout = plate_layout(config.test_object)
@@ -61,18 +87,15 @@ def budget(config, run_dir: Path, case_index: int, draws: int) -> list[dict]:
         windows = cache.read_windows(folder)
         per_draw = [_errors(sensor.sensor_image(linear, config.render.sensor, np.random.default_rng(k), windows),
                             layout, n_targets, exposure.camera, truth_uv) for k in range(draws)]  # fmt: skip
-        clean = []
-        for seed in RIM_SEEDS:
-            retraced = linear.copy()
-            get_renderer().retrace_rims(retraced, exposure, windows or None, seed)
-            clean.append(_errors(retraced, layout, n_targets, exposure.camera, truth_uv))
-        ids = sorted(set.intersection(*(set(d) for d in per_draw + clean)))
+        rim = _rim_part(linear, exposure, windows, get_renderer, config.render.sensor, layout, n_targets, truth_uv,
+                        paired)  # fmt: skip
+        ids = sorted(set.intersection(set(rim), *(set(d) for d in per_draw)))
         e = np.array([[d[i][0] for i in ids] for d in per_draw])  # (K, N, 2)
         s2 = np.mean(np.array([[d[i][1] for i in ids] for d in per_draw]) ** 2, axis=0)  # (N, 2)
         mean = e.mean(axis=0)
         within_i = ((e - mean) ** 2).sum(axis=0) / (draws - 1) / s2
         fixed_i = mean**2 / s2 - within_i / draws
-        rim_i = np.array([(clean[0][i][0] - clean[1][i][0]) ** 2 / 2 for i in ids]) / s2
+        rim_i = np.array([rim[i] for i in ids])
         total_i = (e**2).mean(axis=0) / s2
         n = len(ids)
         rows.append({"exposure": cache.exposure_name(ei), "n": n, "sigma_px": np.sqrt(s2.mean(axis=0)),
@@ -87,6 +110,7 @@ def main() -> None:
     ap.add_argument("config", nargs="?", default=str(REPO / "configs" / "modern_camera.yaml"))
     ap.add_argument("--case", default=None, help="case name (default: the first)")
     ap.add_argument("--draws", type=int, default=30, help="sensor-noise draws per photograph (default 30)")
+    ap.add_argument("--paired", type=int, default=4, help="common-noise draw pairs for the rim part (default 4)")
     ap.add_argument("--out", default=str(REPO / "outputs" / "bench-budget"))
     args = ap.parse_args()
     config = load_config(Path(args.config))
@@ -97,7 +121,7 @@ def main() -> None:
     print(f"{args.config}, case {names[ci]}, {args.draws} draws, rim pass {config.render.edge_spp} spp")
     print("| photo | targets | sigma px u / v | total u / v | within u / v | fixed u / v | of it rim u / v |")
     print("|---|---|---|---|---|---|---|")
-    for r in budget(config, Path(args.out), ci, args.draws):
+    for r in budget(config, Path(args.out), ci, args.draws, args.paired):
         cells = " | ".join(f"{m[0]:.3f} ± {se[0]:.3f} / {m[1]:.3f} ± {se[1]:.3f}"
                            for m, se in (r[k] for k in ("total", "within", "fixed", "rim")))  # fmt: skip
         print(f"| {r['exposure']} | {r['n']} | {r['sigma_px'][0]:.5f} / {r['sigma_px'][1]:.5f} | {cells} |",

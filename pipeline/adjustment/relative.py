@@ -127,13 +127,13 @@ def base_direction(azimuth_rad: float, elevation_rad: float) -> np.ndarray:
     return np.array([ce * math.cos(azimuth_rad), ce * math.sin(azimuth_rad), math.sin(elevation_rad)])
 
 
-def _base_derivatives(azimuth_rad: float, elevation_rad: float) -> np.ndarray:
+def base_derivatives(azimuth_rad: float, elevation_rad: float) -> np.ndarray:
     """(2, 3) d(unit base)/d(azimuth, elevation)."""
     ca, sa, ce, se = math.cos(azimuth_rad), math.sin(azimuth_rad), math.cos(elevation_rad), math.sin(elevation_rad)
     return np.array([[-ce * sa, ce * ca, 0.0], [-se * ca, -se * sa, ce]])
 
 
-def _rotation_derivatives(omega_rad: float, phi_rad: float, kappa_rad: float) -> tuple[np.ndarray, np.ndarray]:
+def rotation_derivatives(omega_rad: float, phi_rad: float, kappa_rad: float) -> tuple[np.ndarray, np.ndarray]:
     """(cam_from_object (3, 3), (3, 3, 3) its derivatives by omega, phi, kappa) for R = R_y(k) R_z(p) R_x(o)."""
     rx = cam_from_object((math.degrees(omega_rad), 0.0, 0.0))
     rz = cam_from_object((0.0, math.degrees(phi_rad), 0.0))
@@ -151,9 +151,9 @@ def coplanarity_condition(
     F (N,) in m mm^2, dF/dparameters (N, 5) and dF/d(x1, z1, x2, z2) (N, 4).
     """
     om, ph, ka, az, el = (float(p) for p in parameters_rad)
-    rot, d_rot = _rotation_derivatives(om, ph, ka)
+    rot, d_rot = rotation_derivatives(om, ph, ka)
     b = base_length_m * base_direction(az, el)
-    d_b = base_length_m * _base_derivatives(az, el)
+    d_b = base_length_m * base_derivatives(az, el)
     n = len(film1_mm)
     r1 = np.column_stack([film1_mm[:, 0], np.full(n, -c1_mm), film1_mm[:, 1]])
     p2 = np.column_stack([film2_mm[:, 0], np.full(n, -c2_mm), film2_mm[:, 1]])
@@ -393,8 +393,8 @@ def _model_point_covariance(e1, e2, points_m, x, q) -> tuple[np.ndarray, np.ndar
     Between two points j != k the same argument leaves G_x,j cov_x G_x,k^T alone.
     """
     n = len(points_m)
-    rot, d_rot = _rotation_derivatives(*x[:3])
-    d_b = np.linalg.norm(e2.position_m) * _base_derivatives(x[3], x[4])
+    rot, d_rot = rotation_derivatives(*x[:3])
+    d_b = np.linalg.norm(e2.position_m) * base_derivatives(x[3], x[4])
     jac1, jac2 = e1.film_jacobian_mm_per_m(points_m), e2.film_jacobian_mm_per_m(points_m)
     d_cam2 = jac2 @ rot.T  # d film2 / d camera-frame point: film_jacobian = d_cam @ R2
     rel = points_m - e2.position_m
