@@ -275,12 +275,12 @@ def write_inputs(run_dir: Path, config: Config) -> None:
     write_text(run_dir / VERSIONS_JSON, json.dumps(versions(), indent=2) + "\n")
 
 
-@contextlib.contextmanager
-def progress_bar(label: str, total: int, enabled: bool = True) -> Iterator[Callable[[str], None]]:
-    """A rich progress bar on stderr; yields advance(item_name)."""
-    if not enabled:
-        yield lambda _name: None
-        return
+REALISATIONS_LABEL = "photographs"  # the run's bar of image-mode photographs detected
+
+
+def _counted_progress(description: str):
+    """A rich Progress on stderr whose bars count items: description (a format of the task), bar, done / total,
+    elapsed and the time left. rich is imported here, not at the top: only a command that shows bars pays for it."""
     from rich.console import Console
     from rich.progress import (
         BarColumn,
@@ -291,9 +291,18 @@ def progress_bar(label: str, total: int, enabled: bool = True) -> Iterator[Calla
         TimeRemainingColumn,
     )
 
-    columns = (TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
-               TextColumn("ETA"), TimeRemainingColumn())  # fmt: skip
-    with Progress(*columns, console=Console(stderr=True), transient=False) as prog:
+    columns = (TextColumn(description), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(), TextColumn("ETA"),
+               TimeRemainingColumn())  # fmt: skip
+    return Progress(*columns, console=Console(stderr=True), transient=False)
+
+
+@contextlib.contextmanager
+def progress_bar(label: str, total: int, enabled: bool = True) -> Iterator[Callable[[str], None]]:
+    """A rich progress bar on stderr; yields advance(item_name)."""
+    if not enabled:
+        yield lambda _name: None
+        return
+    with _counted_progress("{task.description}") as prog:
         task = prog.add_task(label, total=total)
 
         def advance(name: str) -> None:
@@ -309,19 +318,7 @@ def stage_bars(stages: tuple[str, ...], total: int, enabled: bool = True) -> Ite
     if not enabled:
         yield lambda _progress: None
         return
-    from rich.console import Console
-    from rich.progress import (
-        BarColumn,
-        MofNCompleteColumn,
-        Progress,
-        TextColumn,
-        TimeElapsedColumn,
-        TimeRemainingColumn,
-    )
-
-    columns = (TextColumn("{task.description:>12}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
-               TextColumn("ETA"), TimeRemainingColumn())  # fmt: skip
-    with Progress(*columns, console=Console(stderr=True)) as prog:
+    with _counted_progress("{task.description:>12}") as prog:
         tasks = {s: prog.add_task(s, total=total) for s in stages}
         photos = prog.add_task(REALISATIONS_LABEL, total=None)
 
@@ -332,9 +329,6 @@ def stage_bars(stages: tuple[str, ...], total: int, enabled: bool = True) -> Ite
                         description=f"{REALISATIONS_LABEL} ({progress.repetitions_text})")  # fmt: skip
 
         yield update
-
-
-REALISATIONS_LABEL = "photographs"
 
 
 @dataclass(frozen=True)
