@@ -252,7 +252,8 @@ def solvers(args) -> None:
     import scipy.optimize
     import scipy.sparse
 
-    from pipeline.adjustment.collinearity import cross_matrices, project_with_jacobians, rotation_increment
+    from pipeline.adjustment.collinearity import project_with_jacobians, rotation_increment
+    from pipeline.camera.frames import cross_matrix
 
     b = synthetic_bundle(args.photos, args.points, args.per_point)
     t0 = time.perf_counter()
@@ -297,7 +298,7 @@ def solvers(args) -> None:
         # d/d delta of R0 exp([delta]x) is the increment about the current attitude times SO(3)'s right Jacobian
         delta = x[: 3 * n_photos].reshape(-1, 3)
         theta = np.maximum(np.linalg.norm(delta, axis=1), 1e-12)[:, None, None]
-        k = cross_matrices(delta)
+        k = cross_matrix(delta)
         right = np.eye(3) - (1 - np.cos(theta)) / theta**2 * k + (theta - np.sin(theta)) / theta**3 * (k @ k)
         je[:, :, :3] = je[:, :, :3] @ right[b["photo"]]
         vals = -np.concatenate([je, jp], axis=2) / b["sigma_mm"]

@@ -24,7 +24,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from ..camera.frames import cam_from_object
+from ..camera.frames import cam_from_object, cross_matrix
 from ..camera.model import CameraModel
 
 N_EXTERIOR = 6  # delta_x, delta_y, delta_z (rad), X0, Y0, Z0 (m)
@@ -36,18 +36,10 @@ _GZ = np.array([[0.0, 1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, 0.0]])
 _GY = np.array([[0.0, 0.0, -1.0], [0.0, 0.0, 0.0], [1.0, 0.0, 0.0]])
 
 
-def cross_matrices(v: np.ndarray) -> np.ndarray:
-    """(..., 3) -> (..., 3, 3) [v]x with [v]x w = v x w."""
-    out = np.zeros(v.shape + (3,))
-    out[..., 0, 1], out[..., 0, 2], out[..., 1, 2] = -v[..., 2], v[..., 1], -v[..., 0]
-    out[..., 1, 0], out[..., 2, 0], out[..., 2, 1] = v[..., 2], -v[..., 1], v[..., 0]
-    return out
-
-
 def rotation_increment(delta_rad: np.ndarray) -> np.ndarray:
     """(P, 3) rotation vectors -> (P, 3, 3) exp([delta]x) (Rodrigues), exact for any size."""
     theta = np.linalg.norm(delta_rad, axis=1)
-    k = cross_matrices(delta_rad)
+    k = cross_matrix(delta_rad)
     small = theta < 1e-8
     safe = np.where(small, 1.0, theta)
     a = np.where(small, 1.0 - theta**2 / 6.0, np.sin(safe) / safe)

@@ -29,11 +29,11 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from ..camera.frames import rotation_deg_from
+from ..camera.frames import cross_matrix, rotation_deg_from
 from ..errors import AdjustmentError
 from .derived_observations import StereoModel, film_per_camera
 from .derived_weights import SEED_CASES, Weighting, derived_covariance
-from .model_conditions import convergence_conditions, cross_matrix, rotation_conditions
+from .model_conditions import convergence_conditions, rotation_conditions
 from .model_diagnostics import residual_cofactors
 from .model_normals import check_points, reduced, solve_reduced
 from .statistical_tests import AdjustmentResiduals

@@ -19,19 +19,12 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from ..camera.frames import cross_matrix
 from ..errors import AdjustmentError
 
 # A linearised condition row smaller than this fraction of its separate terms is zero to rounding.
 _RANK_RTOL = 1e-9
 _E_MAP = np.array([[1.0, 0.0], [0.0, 0.0], [0.0, 1.0]])  # film (x, z) -> camera-frame ray (x, ., z)
-
-
-def cross_matrix(u: np.ndarray) -> np.ndarray:
-    """(..., 3) -> (..., 3, 3) with cross_matrix(u) @ v = u x v."""
-    out = np.zeros(u.shape[:-1] + (3, 3))
-    out[..., 0, 1], out[..., 0, 2], out[..., 1, 2] = -u[..., 2], u[..., 1], -u[..., 0]
-    out[..., 1, 0], out[..., 2, 0], out[..., 2, 1] = u[..., 2], -u[..., 1], u[..., 0]
-    return out
 
 
 def rotation_conditions(pb, state, summary: bool = False):

@@ -24,6 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from ..camera.frames import cross_matrix
 from ..errors import AdjustmentError
 from .checks import checked_covariances
 
@@ -103,22 +104,13 @@ def _weight_matrices(n: int, sigma_m, cov_m2) -> tuple[np.ndarray, bool]:
     return w, bool(np.all(sig == sig[:, :1]))
 
 
-def _skew(u: np.ndarray) -> np.ndarray:
-    """(M, 3) -> (M, 3, 3) with _skew(u) @ v = u x v."""
-    out = np.zeros(u.shape[:-1] + (3, 3))
-    out[..., 0, 1], out[..., 0, 2] = -u[..., 2], u[..., 1]
-    out[..., 1, 0], out[..., 1, 2] = u[..., 2], -u[..., 0]
-    out[..., 2, 0], out[..., 2, 1] = -u[..., 1], u[..., 0]
-    return out
-
-
 def similarity_jacobian(source_m, scale: float, target_from_source, source_centroid_m) -> np.ndarray:
     """(M, 3, 7) d(target)/d(s, delta, t_c) at (M, 3) source points, for the parameterisation of this module."""
     p = _points(source_m, "similarity_jacobian: source_m")
     u = (p - np.asarray(source_centroid_m, dtype=float)) @ np.asarray(target_from_source, dtype=float).T
     jac = np.zeros((len(p), 3, N_PARAMETERS))
     jac[:, :, 0] = u
-    jac[:, :, 1:4] = -scale * _skew(u)  # d(delta x s u)/d delta
+    jac[:, :, 1:4] = -scale * cross_matrix(u)  # d(delta x s u)/d delta
     jac[:, :, 4:7] = np.eye(3)
     return jac
 

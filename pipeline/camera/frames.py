@@ -23,6 +23,15 @@ WORLD_FROM_OBJECT = np.diag([1.0, -1.0, 1.0])
 _ORTHONORMAL_TOL = 1e-9
 
 
+def cross_matrix(v: np.ndarray) -> np.ndarray:
+    """(..., 3) -> (..., 3, 3) [v]x, with [v]x w = v x w: the derivative of a rotation, R [delta]x, and of a cross
+    product by its first factor."""
+    out = np.zeros(v.shape + (3,))
+    out[..., 0, 1], out[..., 0, 2], out[..., 1, 2] = -v[..., 2], v[..., 1], -v[..., 0]
+    out[..., 1, 0], out[..., 2, 0], out[..., 2, 1] = v[..., 2], -v[..., 1], v[..., 0]
+    return out
+
+
 def cam_from_object(rotation_deg) -> np.ndarray:
     """(3, 3) rotation taking object-frame vectors to camera-frame vectors.
 
