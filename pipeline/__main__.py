@@ -51,6 +51,14 @@ def _parser() -> argparse.ArgumentParser:
     o.add_argument("--case", action="append", default=None, help="only this case (repeatable)")
     o.add_argument("--overwrite", action="store_true", help="orient again even when the files are current")
     o.add_argument("--quiet", action="store_true", help="no progress lines")
+    a = sub.add_parser(
+        "adjust", help="adjust the strips and rings (`adjustment:` cases) from a run folder's detections"
+    )
+    a.add_argument("config", help="YAML config the run folder was made from, e.g. configs/strip.yaml")
+    a.add_argument("--out", required=True, help="run folder holding the detections (after `run` or `detect`)")
+    a.add_argument("--case", action="append", default=None, help="only this case (repeatable)")
+    a.add_argument("--overwrite", action="store_true", help="adjust again even when the files are current")
+    a.add_argument("--quiet", action="store_true", help="no progress bars")
 
     rn = sub.add_parser("run", help="predict, render, detect, triangulate, compare and report every case")
     rn.add_argument("config", help="YAML config, e.g. configs/quick.yaml")
@@ -113,6 +121,12 @@ def main(argv: list[str] | None = None) -> int:
 
             run_dir = orient.main(config, Path(args.out), args.overwrite, cases=args.case, **quiet)
             print(f"wrote {run_dir}/cases/<case>/check_points.csv and orientation.json")
+        elif args.stage == "adjust":
+            from .stages import adjust
+
+            run_dir = adjust.main(config, Path(args.out), args.overwrite, cases=args.case, **quiet)
+            print(f"wrote {run_dir}/cases/<case>/adjustment.csv, adjustment_repetitions.csv, adjustment_points.csv "
+                  "and adjustment.json")  # fmt: skip
         elif args.stage == "run":
             from .stages import run
 

@@ -19,6 +19,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from .camera.frames import cam_from_object
+from .config_adjustment import MAX_PHOTOS, AdjustmentConfig, check_block_case
 from .config_camera import (
     CAMERA_PRESETS,
     MAX_FORMAT_MM,
@@ -29,7 +30,7 @@ from .config_camera import (
 )
 from .config_camera import Distortion as Distortion  # re-exported: the config's names stay importable from here
 from .config_file import read_config_yaml
-from .config_geometry import check_planes_in_front
+from .config_geometry import check_bases, check_planes_in_front
 from .config_orientation import OrientationConfig, check_control
 from .errors import ConfigError
 
@@ -51,7 +52,7 @@ Coordinate = Annotated[float, Field(ge=-MAX_COORDINATE_M, le=MAX_COORDINATE_M)]
 Angle = Annotated[float, Field(ge=-360, le=360)]
 Count = Annotated[int, Field(ge=0)]
 Sigma = Annotated[float, Field(gt=0, le=1e6)]  # a published standard deviation (mm): > 0 (ratios divide by it)
-# The shortest base between a case's two stations (1 mm): shorter is a repeated station, not a stereo pair.
+# The shortest base between two stations of a case (1 mm): shorter is a repeated station, not a stereo pair.
 MIN_BASE_M = 1e-3
 # A case name is one folder name (cases/<name>): no separators, no "." or "..", not hidden, not too long.
 CASE_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,63}")
@@ -264,17 +265,21 @@ class PublishedCase(_Model):
 
 
 class CaseConfig(_Model):
-    """A two-station layout to predict (and later render, detect and triangulate)."""
+    """A layout to photograph: two stations to predict, render, detect and triangulate (a stereo case), or 2 to
+    MAX_PHOTOS with an `adjustment:` block, rendered, detected and adjusted as a strip or ring."""
 
     name: str
     camera: str
-    stations: tuple[StationConfig, StationConfig]
+    stations: tuple[StationConfig, ...]
     coverage_mm: tuple[float, float] | None = Field(
         default=None, description="film area counted as covered, centred on the principal point; default: the format"
     )
     published: PublishedCase | None = None
     orientation: OrientationConfig = Field(
         default=OrientationConfig(), description="known (the stations) or from the photos with control points"
+    )
+    adjustment: AdjustmentConfig | None = Field(
+        default=None, description="N >= 2 photos adjusted as a strip or ring (seed 002; docs/adjustment.md)"
     )
 
     @field_validator("name", mode="before")
@@ -295,21 +300,18 @@ class CaseConfig(_Model):
 
     @field_validator("stations", mode="before")
     @classmethod
-    def _two_stations(cls, v: Any) -> Any:
-        if isinstance(v, (list, tuple)) and len(v) != 2:
-            raise ValueError(f"expected exactly 2 stations (a stereo pair), found {len(v)}")
+    def _station_count(cls, v: Any) -> Any:
+        if isinstance(v, (list, tuple)) and not 2 <= len(v) <= MAX_PHOTOS:
+            raise ValueError(
+                f"expected 2 stations (a stereo pair), or 2 to {MAX_PHOTOS} with an `adjustment:` block (a strip or "
+                f"ring), found {len(v)}; fix: give two stations, or up to {MAX_PHOTOS} with an `adjustment:` block"
+            )
         return v
 
     @model_validator(mode="after")
-    def _distinct_stations(self) -> CaseConfig:
-        # no base, no intersection: every ray pair is parallel and each normal matrix singular
-        base_m = math.dist(self.stations[0].position_m, self.stations[1].position_m)
-        if base_m < MIN_BASE_M * (1 - 1e-9):  # a base written as 1 mm may subtract to 0.999999999999 mm
-            raise ValueError(
-                f"expected the two stations at least {MIN_BASE_M * 1e3:g} mm apart (the base), found "
-                f"{base_m * 1e3:.6g} mm between {list(self.stations[0].position_m)} and "
-                f"{list(self.stations[1].position_m)}; fix: move one station"
-            )
+    def _stations_fit_the_case(self) -> CaseConfig:
+        check_block_case(len(self.stations), self.adjustment, self.coverage_mm, self.published, self.orientation)
+        check_bases([s.position_m for s in self.stations], MIN_BASE_M)
         return self
 
     @field_validator("coverage_mm")
@@ -390,6 +392,8 @@ class Config(_Model):
             check_planes_in_front(case.stations, targets_m, plane, self.test_object.planes_y_m, where)
             if case.orientation.from_photos:
                 check_control(case.orientation.control, targets_m, f"cases[{i}].orientation.control")
+            if case.adjustment is not None:
+                check_control(case.adjustment.control, targets_m, f"cases[{i}].adjustment.control")
             pub = case.published
             if pub is not None and pub.n_points is not None and len(pub.n_points) != n_planes:
                 raise ValueError(
@@ -414,6 +418,8 @@ class Config(_Model):
         for case in data["cases"]:
             if case["orientation"]["method"] == "known":  # the default stays implicit: resolved files as before
                 del case["orientation"]
+            if case["adjustment"] is None:
+                del case["adjustment"]
         used = {c.camera for c in self.cases}
         data["cameras"] = {n: self.camera(n).model_dump(mode="json") for n in sorted(used | set(self.cameras))}
         return data

@@ -4,6 +4,8 @@ covers, whether their rays intersect) is checked when a case is predicted (accur
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from .camera.frames import cam_from_object
@@ -40,3 +42,17 @@ def check_planes_in_front(stations, points_m: np.ndarray, plane: np.ndarray, pla
                 f"rotation_deg {list(station.rotation_deg)} (target depth down to {d.min():.4g} m): no photo from "
                 f"there can see it; fix: {fix}"
             )
+
+
+def check_bases(positions_m, min_base_m: float) -> None:
+    """Every two stations of a case (their projection centres, (K, 3)) at least min_base_m apart: a shorter base is
+    a repeated station, whose rays are parallel and whose normal matrices are singular. Raises ValueError."""
+    for a in range(len(positions_m)):
+        for b in range(a + 1, len(positions_m)):
+            base_m = math.dist(positions_m[a], positions_m[b])
+            if base_m < min_base_m * (1 - 1e-9):  # a base written as 1 mm may subtract to 0.999999999999 mm
+                raise ValueError(
+                    f"expected every two stations at least {min_base_m * 1e3:g} mm apart (the base), found "
+                    f"{base_m * 1e3:.6g} mm between stations[{a}] {list(positions_m[a])} and stations[{b}] "
+                    f"{list(positions_m[b])}; fix: move one station"
+                )

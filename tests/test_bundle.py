@@ -9,6 +9,7 @@ from scipy.stats import chi2
 
 from pipeline.adjustment.bundle import Control, adjust_bundle, film_observations, pixel_observations
 from pipeline.adjustment.collinearity import project_with_jacobians, rotation_increment, rotation_matrices
+from pipeline.adjustment.joint_covariance import bundle_points_joint_cov_m2
 from pipeline.camera.frames import rotation_deg_from
 from pipeline.camera.model import CameraModel
 from pipeline.errors import AdjustmentError
@@ -337,6 +338,9 @@ def test_cofactors_equal_the_dense_inverse_of_the_full_normal_matrix_on_a_small_
     q_vv = np.diag(1.0 / p) - a @ q_xx @ a.T
     blocks = np.stack([q_vv[2 * m : 2 * m + 2, 2 * m : 2 * m + 2] for m in range(len(photo))])
     np.testing.assert_allclose(res.residual_cofactor_mm2, blocks, rtol=1e-6, atol=1e-14)
+    # the free points' joint covariance (Table 11's degrees of freedom), cross blocks included
+    joint = bundle_points_joint_cov_m2(res, free)
+    np.testing.assert_allclose(joint, q_xx[24:, 24:], rtol=1e-6, atol=1e-9 * np.abs(q_xx[24:, 24:]).max())
 
 
 def test_photos_with_different_cameras():

@@ -60,7 +60,7 @@ def test_custom_camera_from_a_preset_overrides_fields():
         (_with(case_camera="C-12"), r"cases\[0\]\.camera: expected one of \['C-120', 'P-31'\].*found 'C-12'"),
         (
             _with(case_stations=[{"position_m": [0, 1, 2]}]),
-            r"cases\[0\]\.stations: expected exactly 2 stations \(a stereo pair\), found 1",
+            r"cases\[0\]\.stations: expected 2 stations \(a stereo pair\), or 2 to 50 with an `adjustment:`.*found 1",
         ),
         (_with(image_sigma_um=-1), r"image_sigma_um: Input should be greater than 0; found -1"),
         (_with(simulation={"trials": 1}), r"simulation\.trials: Input should be greater than or equal to 2; found 1"),
@@ -166,7 +166,7 @@ def test_sizes_that_would_hang_a_run_are_refused():
 
 def test_a_case_whose_stations_coincide_is_refused():
     same = [{"position_m": [11.4, 20, 2]}, {"position_m": [11.4, 20, 2.0000001]}]
-    with pytest.raises(ConfigError, match=r"cases\[0\]: expected the two stations at least 1 mm apart"):
+    with pytest.raises(ConfigError, match=r"cases\[0\]: expected every two stations at least 1 mm apart"):
         parse_config(_with(case_stations=same))
 
 

@@ -142,7 +142,7 @@ def test_cli_reports_a_bad_config_without_a_traceback(tmp_path):
     proc = _run_cli("predict", str(bad), "--out", str(tmp_path / "o"))
     assert proc.returncode == 2
     assert "Traceback" not in proc.stderr
-    assert "cases[0].stations: expected exactly 2 stations" in proc.stderr
+    assert "cases[0].stations: expected 2 stations (a stereo pair)" in proc.stderr
 
 
 def test_an_output_folder_that_cannot_be_written_is_a_clean_error(tmp_path, capsys):

@@ -248,13 +248,19 @@ def predict(
     config: Config, workers: int | None = None, progress: Callable[[str], None] | None = None,
     failed: dict[str, str] | None = None,
 ) -> list[CaseResult]:  # fmt: skip
-    """All cases of a config, in order. `progress(case_name)` is called after each case. A case that cannot be
-    predicted (a PipelineError: its geometry is singular) raises, unless `failed` is given: then it is left out of
-    the list, its "ErrorClass: message" is stored under its name, and the other cases go on."""
+    """All stereo cases of a config, in order (a case with an `adjustment:` block has no stereo prediction: its
+    adjustments predict their own precision, stages/adjust.py). `progress(case_name)` is called after each case.
+    A case that cannot be predicted (a PipelineError: its geometry is singular) raises, unless `failed` is given:
+    then it is left out of the list, its "ErrorClass: message" is stored under its name, and the other cases go
+    on."""
     obj = build_test_object(config.test_object)
     plate_layout(config.test_object)  # plates that overlap are the whole test object's error (a ConfigError)
     results = []
     for i, case in enumerate(config.cases):
+        if case.adjustment is not None:
+            if progress is not None:
+                progress(case.name)
+            continue
         try:
             results.append(predict_case(config, case, obj, case_seed(config, i), workers))
         except PipelineError as exc:

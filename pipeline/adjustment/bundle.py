@@ -82,6 +82,8 @@ class Bundle:
     control_residual_cofactor_m2: np.ndarray | None = None
     control_sigma_m: np.ndarray | None = None
     timings_s: dict = field(default_factory=dict)
+    point_gain: tuple | None = None  # (Y^T (M, 3, 6), point (M,), photo (M,)) by point: joint_covariance.py
+    photo_cofactor_delta: np.ndarray | None = None  # (6P, 6P) photo_cov_prior in the rotation increments
 
     @property
     def cam_from_object(self) -> np.ndarray:
@@ -401,6 +403,8 @@ def adjust_bundle(
         cof = cofactors(structure, blocks_of(state))
         k_pts = control.point if control is not None else np.zeros(0, dtype=np.int64)
         out = _cofactor_outputs(cof, state, o_photo, o_point, o_cov, photo_free, point_free, ctrl_w[k_pts], k_pts)
+        out["photo_cofactor_delta"] = out["photo_cov_prior"]
+        out["point_gain"] = (cof.point_gain * photo_free[o_photo][:, None, :], o_point, o_photo)
         out["photo_cov_prior"] = _angles_cofactor(out["photo_cov_prior"], np.radians(rotation_deg))
         out["residual_cofactor_mm2"] = out["residual_cofactor_mm2"][inverse]
     return Bundle(

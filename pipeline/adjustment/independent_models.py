@@ -132,6 +132,8 @@ class ModelAdjustment:
     control_residuals_m: np.ndarray
     control_sigma_m: np.ndarray
     keep: np.ndarray | None = None
+    camera_cofactor: np.ndarray | None = None  # (c, c) Q of the camera block (joint_covariance.py)
+    point_gain: np.ndarray | None = None  # (c, P_free, 3) Y = N_cp N_pp^-1 of the free points
     qvv_diag: np.ndarray | None = None
     whitened_residuals_um: np.ndarray | None = None
     whitened_qvv: np.ndarray | None = None
@@ -438,6 +440,8 @@ def adjust_models(
         control_residuals_m=state[4][pb.ctrl_point] - pb.ctrl_xyz,
         control_sigma_m=pb.ctrl_sigma,
         keep=pb.keep,
+        camera_cofactor=q_cc,
+        point_gain=y,
         **extra,
     )
 

@@ -17,7 +17,15 @@ _MAX_CONDITION = 1e12
 def reduced(ncc, bc, npp, bp, ncp):
     """(S, its right-hand side, N_pp^-1 (P, 3, 3), Y = N_cp N_pp^-1 (nc, P, 3)) from the blocks of the normal
     equations: N_cc (nc, nc), b_c (nc,), N_pp (P, 3, 3), b_p (P, 3), N_cp (nc, P, 3)."""
-    npp_inv = np.linalg.inv(npp)
+    try:
+        npp_inv = np.linalg.inv(npp)
+    except np.linalg.LinAlgError:
+        bad = np.flatnonzero(~(np.abs(np.linalg.det(npp)) > 0))
+        raise AdjustmentError(
+            f"adjust_models: expected every point determined by its rays, found {len(bad)} point block(s) singular "
+            f"during the iterations (points at {bad[:10].tolist()} among the free points): the adjustment diverged "
+            "or lost a point's rays; fix: more control or overlap, better start values, or another approach"
+        ) from None
     y = np.einsum("cpi,pij->cpj", ncp, npp_inv)
     return ncc - np.einsum("cpj,dpj->cd", y, ncp), bc - np.einsum("cpj,pj->c", y, bp), npp_inv, y
 

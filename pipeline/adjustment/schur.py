@@ -263,11 +263,13 @@ def solve_steps(st: Structure, blocks: NormalBlocks, damping: float = 0.0) -> tu
 @dataclass(frozen=True)
 class Cofactors:
     """Cofactors (sigma0 = 1) from the reduced system. photo: (kP, kP) Q of the photo elements; point: (N, 3, 3)
-    each point's block; point_photo: (M, 3, k) cov(point i_a, photo j_a) per observation a."""
+    each point's block; point_photo: (M, 3, k) cov(point i_a, photo j_a) per observation a; point_gain: what two
+    points' cross covariance takes (adjustment/joint_covariance.py)."""
 
     photo: np.ndarray
     point: np.ndarray
     point_photo: np.ndarray
+    point_gain: np.ndarray  # (M, 3, k) Y_a^T = V_i^-1 W_a^T: point i_a's error is -sum_a Y_a^T dc_j(a) + its own
 
 
 def cofactors(st: Structure, blocks: NormalBlocks) -> Cofactors:
@@ -291,4 +293,4 @@ def cofactors(st: Structure, blocks: NormalBlocks) -> Cofactors:
     ht = np.zeros_like(yt)  # H_a^T
     _scatter_add(ht, np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts]))
     point = v_inv + np.add.reduceat(yt @ ht.transpose(0, 2, 1), st.point_starts, axis=0)
-    return Cofactors(photo=q, point=point, point_photo=-ht)
+    return Cofactors(photo=q, point=point, point_photo=-ht, point_gain=yt)

@@ -55,10 +55,10 @@ class Exposure:
         return self.camera.film_jacobian_mm_per_m(points_m, self.cam_from_object, self.position_m)
 
 
-def case_exposures(config: Config, case: CaseConfig) -> tuple[Exposure, Exposure]:
+def case_exposures(config: Config, case: CaseConfig) -> tuple[Exposure, ...]:
+    """One Exposure per station of the case, in order (two for a stereo case)."""
     camera = config.camera(case.camera)
-    e1, e2 = (Exposure.from_station(camera, s, case.coverage_mm) for s in case.stations)
-    return e1, e2
+    return tuple(Exposure.from_station(camera, s, case.coverage_mm) for s in case.stations)
 
 
 def is_normal_case(e1: Exposure, e2: Exposure) -> bool:

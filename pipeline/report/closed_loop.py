@@ -7,6 +7,7 @@ import numpy as np
 from ..compare.precision import FLAG_P
 from ..compare.statistics import calibration
 from ..config import AXES, Config
+from .adjustment import adjustment_markdown
 from .headline import MODES, headline_markdown
 from .markdown import length_unit, lengths, sigma_um_px
 from .markdown import number as _f
@@ -166,12 +167,14 @@ def run_markdown(config: Config, outcomes, figure_names: list[tuple[str, str, st
 
     outcomes: run.CaseOutcome list; figure_names: (file name under figures/, caption, element id).
     """
-    ok = [o for o in outcomes if o.ok]
+    finished = [o for o in outcomes if o.ok]
+    ok = [o for o in finished if o.adjustment is None]  # the stereo cases; strips and rings have their section
     failed = [o for o in outcomes if not o.ok]
     out = [f"# Measured against predicted accuracy: {config.name}", ""]
     out.extend(headline_markdown(outcomes))
     out.append(
-        f"{len(ok)} of {len(outcomes)} cases finished. Measured = RMS of triangulated (least-squares intersection) "
+        f"{len(finished)} of {len(outcomes)} cases finished. Measured = RMS of triangulated (least-squares "
+        "intersection) "
         "minus true coordinates over the targets detected on both photos, pooled over repetitions. The 95 % "
         "interval is where measured / predicted falls when the prediction is right."
     )
@@ -184,6 +187,7 @@ def run_markdown(config: Config, outcomes, figure_names: list[tuple[str, str, st
         for mode in MODES:
             out.extend(_mode_table(config, outcomes, mode))
         out.extend(orientation_markdown(ok))
+    out.extend(adjustment_markdown([(o.name, o.adjustment) for o in finished if o.adjustment is not None]))
     if failed:
         out.append("## Failed cases {#failed-cases}")
         out.append("")

@@ -1,6 +1,7 @@
 """One case of the closed loop: predict → render → detect → (orient) → triangulate → compare, from plain arguments
 so that it runs the same in this process, in a local process pool or on a Dask worker. A case oriented from its
-photos (`orientation: photos`) has the orient stage (stages/orient.py) between detect and compare. Each stage
+photos (`orientation: photos`) has the orient stage (stages/orient.py) between detect and compare; a strip or ring
+(an `adjustment:` block) is rendered and detected, then adjusted (stages/adjust.py) instead of triangulated. Each stage
 leaves its outputs in the run folder and a stamp under cases/<case>/stages/, written last: a re-run skips what is
 finished (render and detect are the costly stages, orient when its inputs' key is unchanged), and a killed run
 resumes. A failing case is reported and the others go on.
@@ -25,7 +26,7 @@ from ..camera.exposure import case_exposures
 from ..compare import modes
 from ..compare.modes import ModeResult
 from ..compare.statistics import effective_dof, repetitions_for
-from ..config import Config
+from ..config import CaseConfig, Config
 from ..detect.bound import crlb_of
 from ..detect.detector import detect_image
 from ..detect.precision import evaluate
@@ -37,19 +38,33 @@ from ..imaging.variant import choose_variant
 from ..testfield.grid import build_test_object
 from ..testfield.plates import plate_layout
 from ..testfield.visibility import REASONS
-from . import orient
+from . import adjust, orient
+from .adjust import AdjustedCase
 from .observations import observations, read_table
 from .orient import OrientedCase
 
 STAGES = ("predict", "render", "detect", "compare")
 ORIENT_STAGE = "orient"
+ADJUST_STAGE = "adjust"
 
 
 def stages_of(config: Config) -> tuple[str, ...]:
-    """The stages of this config's run, orient among them only when a case is oriented from its photos."""
-    if not any(c.orientation.from_photos for c in config.cases):
-        return STAGES
-    return (*STAGES[:3], ORIENT_STAGE, *STAGES[3:])
+    """The stages of this config's run: orient among them only when a case is oriented from its photos, adjust
+    only when a case is a strip or ring (an `adjustment:` block)."""
+    extra = tuple(stage for stage, wanted in ((ORIENT_STAGE, any(c.orientation.from_photos for c in config.cases)),
+                                              (ADJUST_STAGE, any(c.adjustment is not None for c in config.cases)))
+                  if wanted)  # fmt: skip
+    return (*STAGES[:3], *extra, *STAGES[3:])
+
+
+def _stamp_of(case: CaseConfig, stage: str) -> str:
+    """The stamp that says a case is past `stage`: a stage the case does not have is passed with the one before
+    it (a stereo case has no adjust stage, a strip or ring no orient or compare stage)."""
+    if case.adjustment is not None:
+        return {ORIENT_STAGE: "detect", "compare": ADJUST_STAGE}.get(stage, stage)
+    if stage == ADJUST_STAGE or (stage == ORIENT_STAGE and not case.orientation.from_photos):
+        return ORIENT_STAGE if case.orientation.from_photos else "detect"
+    return stage
 
 
 @dataclass
@@ -66,6 +81,7 @@ class CaseOutcome:
     n_detected_per_plane: np.ndarray | None = None  # (P,) targets detected on both photos (first repetition)
     count_differences: list[tuple[int, str]] = field(default_factory=list)  # (target_id, why) predicted != found
     orientation: OrientedCase | None = None  # orientation from the photos: check points and summary
+    adjustment: AdjustedCase | None = None  # a strip or ring: adjustment.csv and adjustment.json
 
 
 def case_dir(run_dir: Path, config: Config, case_index: int) -> Path:
@@ -79,21 +95,21 @@ def _stamp(folder: Path, stage: str, record: dict) -> None:
 def run_progress(run_dir: Path, config: Config) -> runfolder.RunProgress:
     """Where a run stands, read from the stamps (works for any executor): cases per finished stage, and the
     image-mode photographs detected against those to come. A case with known orientation has nothing to orient:
-    it counts as oriented once detected."""
+    it counts as oriented once detected (_stamp_of)."""
     stages = stages_of(config)
     counts = dict.fromkeys(stages, 0)
-    done, repetitions = 0, []
+    done, repetitions, photos = 0, [], []
     for i, case in enumerate(config.cases):
         folder = case_dir(run_dir, config, i)
         stamps = folder / runfolder.STAGES_DIR
         for stage in stages:
-            own = "detect" if stage == ORIENT_STAGE and not case.orientation.from_photos else stage
-            if (stamps / f"{own}.json").is_file():
+            if (stamps / f"{_stamp_of(case, stage)}.json").is_file():
                 counts[stage] += 1
-        repetitions.append(_decided_repetitions(config, stamps))
+        repetitions.append(1 if case.adjustment is not None else _decided_repetitions(config, stamps))
+        photos.append(len(case.stations))
         done += sum(len(list((folder / cache.exposure_name(ei) / runfolder.STAGES_DIR).glob("detections*.json")))
-                    for ei in range(2))  # fmt: skip
-    total = None if None in repetitions else 2 * sum(repetitions)
+                    for ei in range(len(case.stations)))  # fmt: skip
+    total = None if None in repetitions else sum(n * r for n, r in zip(photos, repetitions))
     return runfolder.RunProgress(counts, done, total, tuple(repetitions))
 
 
@@ -169,7 +185,7 @@ def _stage_detect(config: Config, ci: int, folder: Path, get_renderer) -> tuple[
     (ids, film) per repetition and the seconds spent tracing realisations; tables are cached as
     detections[_repK].csv. get_renderer: a render.LazyRenderer, made only when a realisation is detected."""
     obj = build_test_object(config.test_object)
-    names = [cache.exposure_name(ei) for ei in range(2)]
+    names = [cache.exposure_name(ei) for ei in range(len(config.cases[ci].stations))]
     detector = None
     tracing_s = 0.0
 
@@ -210,6 +226,10 @@ def _stage_detect(config: Config, ci: int, folder: Path, get_renderer) -> tuple[
         runfolder.write_text(key, json.dumps({**stamp, "sha256": runfolder.file_sha256(path)}) + "\n")
         return read_table(path)  # what a resumed run reads: the same floats either way
 
+    if config.cases[ci].adjustment is not None:  # a strip or ring: the adjust stage reads the first repetition
+        for n in names:
+            table(n, 0)
+        return [], tracing_s
     obs = [observations([table(n, 0) for n in names])]
     reps = 1 if config.render.sensor.is_identity else image_repetitions(config, ci, obs[0], obj)
     if config.compare.image_repetitions == "auto":  # for the run's progress (run_progress)
@@ -229,11 +249,12 @@ def run_case(config: Config, case_index: int, run_dir: str, workers: int = 1) ->
     try:
         t0 = time.perf_counter()
         obj = build_test_object(config.test_object)
-        outcome.prediction = predict_case(config, case, obj, case_seed(config, case_index), workers)
+        if case.adjustment is None:  # a strip or ring has no stereo prediction: its adjustments predict themselves
+            outcome.prediction = predict_case(config, case, obj, case_seed(config, case_index), workers)
         _stamp(folder, "predict", {"seconds": time.perf_counter() - t0})
         get_renderer = cache.LazyRenderer(config)  # one scene build for the renders and the realisations
         for stage in stages_of(config)[1:]:
-            if stage == ORIENT_STAGE and not case.orientation.from_photos:
+            if _stamp_of(case, stage) != stage:  # a stage this case does not have
                 continue
             t0 = time.perf_counter()
             extra = {}
@@ -244,6 +265,8 @@ def run_case(config: Config, case_index: int, run_dir: str, workers: int = 1) ->
                 extra = {"realisation_tracing_seconds": tracing_s}
             elif stage == ORIENT_STAGE:
                 outcome.orientation, extra = orient.orient_case(config, case_index, folder, obj)
+            elif stage == ADJUST_STAGE:
+                outcome.adjustment, extra = adjust.adjust_case(config, case_index, folder, obj)
             else:
                 _stage_compare(config, case_index, folder, obj, obs, outcome, workers)
             outcome.seconds[stage] = time.perf_counter() - t0

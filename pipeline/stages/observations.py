@@ -41,11 +41,11 @@ def observations(tables: list[dict[str, np.ndarray]]):
     film = np.stack(
         [np.column_stack([a["x_mm"][ka], a["z_mm"][ka]]), np.column_stack([b["x_mm"][kb], b["z_mm"][kb]])], axis=1
     )
-    cov = np.stack([_film_cov(a, ka), _film_cov(b, kb)], axis=1)
+    cov = np.stack([film_covariance(a, ka), film_covariance(b, kb)], axis=1)
     return ids, film.reshape(len(ids), 2, 2), cov.reshape(len(ids), 2, 2, 2)
 
 
-def _film_cov(table: dict[str, np.ndarray], rows: np.ndarray) -> np.ndarray:
+def film_covariance(table: dict[str, np.ndarray], rows: np.ndarray) -> np.ndarray:
     """(n, 2, 2) film covariance in mm^2 of the table's rows, from sigma_x_um, sigma_z_um and rho_xz."""
     sx, sz = table["sigma_x_um"][rows] * 1e-3, table["sigma_z_um"][rows] * 1e-3
     cxz = table["rho_xz"][rows] * sx * sz

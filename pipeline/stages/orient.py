@@ -15,7 +15,6 @@ import dataclasses
 import hashlib
 import json
 import math
-import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -26,9 +25,9 @@ from ..camera.exposure import case_exposures
 from ..compare.modes import comparator_observations
 from ..compare.orientation import OrientationSummary, comparator_orientation, evaluate_orientation
 from ..config import Config
-from ..errors import CasesFailed, PipelineError
+from ..errors import PipelineError
 from ..imaging.render import cache
-from ..testfield.grid import build_test_object
+from .keyed_stage import current, run_alone
 from .observations import observations, read_table
 
 # the code whose change can change check_points.csv or orientation.json
@@ -53,10 +52,6 @@ class OrientedCase:
     def check(self) -> np.ndarray:
         """(N,) bool: the check points."""
         return self.points["role"] == "check"
-
-
-def _stamp_path(folder: Path) -> Path:
-    return folder / runfolder.STAGES_DIR / "orient.json"
 
 
 def input_key(config: Config, ci: int, folder: Path) -> str:
@@ -110,11 +105,8 @@ def orient_case(config: Config, ci: int, folder: Path, obj, overwrite: bool = Fa
         )
     key = input_key(config, ci, folder)
     files = (folder / runfolder.CHECK_POINTS_CSV, folder / runfolder.ORIENTATION_JSON)
-    if not overwrite and _stamp_path(folder).is_file() and all(f.is_file() for f in files):
-        if json.loads(_stamp_path(folder).read_text(encoding="utf-8")).get("key") == key:
-            return read_oriented(folder), {"key": key, "reused": True}
-    for f in files:  # an earlier attempt's files must not outlive a failure of this one
-        f.unlink(missing_ok=True)
+    if current(folder, "orient", key, files, overwrite):
+        return read_oriented(folder), {"key": key, "reused": True}
     case = config.cases[ci]
     ids, film, cov = observations([read_table(t) for t in tables])
     e1, e2 = case_exposures(config, case)
@@ -142,26 +134,11 @@ def main(config: Config, run_dir: Path, overwrite: bool = False, *, cases: list[
     `pipeline detect` first) and stamp it; cases whose stamp's key is current are read back unless overwrite. A
     case that fails is reported and the others go on; then CasesFailed lists the failures. Returns the
     folder. (`pipeline run` does the same per case between detect and compare, and reports it.)"""
-    run_dir = Path(run_dir)
-    names = [c.name for c in config.cases]
-    unknown = sorted(set(cases or ()) - set(names))
-    if unknown:
-        raise PipelineError(f"--case: expected case names of the config {names}, found {unknown}; fix: correct them")
-    obj = build_test_object(config.test_object)
-    failed = []
-    for ci, case in enumerate(config.cases):
-        if not case.orientation.from_photos or (cases is not None and case.name not in cases):
-            continue
-        folder = run_dir / runfolder.CASES_DIR / case.name
-        t0 = time.perf_counter()
-        try:
-            _, extra = orient_case(config, ci, folder, obj, overwrite)
-        except PipelineError as exc:  # a case not detected yet, or one that cannot be oriented
-            failed.append(f"{case.name}: {type(exc).__name__}: {exc}")
-            continue
-        runfolder.write_text(_stamp_path(folder), json.dumps({"seconds": time.perf_counter() - t0, **extra}) + "\n")
-        if show_progress:
-            print(f"case {case.name}: {'read back' if extra['reused'] else 'oriented'}")
-    if failed:  # the other cases are oriented and on disk
-        raise CasesFailed("orient", failed)
-    return run_dir
+
+    def one(ci: int, folder: Path, obj, advance) -> dict:
+        extra = orient_case(config, ci, folder, obj, overwrite)[1]
+        advance(config.cases[ci].name)
+        return extra
+
+    return run_alone(config, run_dir, "orient", lambda c: c.orientation.from_photos, one, lambda c: 1, cases,
+                     show_progress)  # fmt: skip

@@ -26,11 +26,11 @@ def main(config: Config, run_dir: Path, overwrite: bool = False, *, workers: int
     with runfolder.progress_bar("predict", total=len(config.cases), enabled=show_progress) as advance:
         results = predict(config, workers=workers, progress=advance, failed=failed)
     rows = iter(comparison_rows(results))
-    runfolder.write_csv(run_dir / runfolder.COMPARISON_CSV,
-                        [{"case": c.name, "camera": c.camera, "error": failed[c.name]} if c.name in failed
-                         else next(rows) for c in config.cases])  # fmt: skip
+    runfolder.write_csv(run_dir / runfolder.COMPARISON_CSV, [_row(c, failed, rows) for c in config.cases])
     runfolder.write_table(run_dir / runfolder.VISIBILITY_CSV, visibility_rows(results), VISIBILITY_COLUMNS)
-    predicted = config.model_copy(update={"cases": tuple(c for c in config.cases if c.name not in failed)})
+    predicted = config.model_copy(
+        update={"cases": tuple(c for c in config.cases if c.name not in failed and c.adjustment is None)}
+    )
     md = predict_markdown(predicted, results) if results else f"# Accuracy prediction: {config.name}\n"
     if failed:
         md += "\n## Cases that could not be predicted\n\n" + "".join(f"- **{n}**: {e}\n" for n, e in failed.items())
@@ -39,3 +39,13 @@ def main(config: Config, run_dir: Path, overwrite: bool = False, *, workers: int
     if failed:
         raise CasesFailed("predict", [f"{n}: {e}" for n, e in failed.items()])
     return run_dir
+
+
+def _row(case, failed: dict[str, str], predicted) -> dict[str, object]:
+    """A case's comparison.csv row: its prediction (the next of `predicted`), its error, or for a strip or ring
+    (an `adjustment:` block, no stereo prediction) its name, camera and number of photos."""
+    if case.name in failed:
+        return {"case": case.name, "camera": case.camera, "error": failed[case.name]}
+    if case.adjustment is not None:
+        return {"case": case.name, "camera": case.camera, "n_photos": len(case.stations)}
+    return next(predicted)

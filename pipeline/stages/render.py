@@ -61,7 +61,7 @@ def main(config: Config, run_dir: Path, overwrite: bool = False, *, roi: bool | 
                 "libllvm": choice.libllvm,
                 "tried": choice.tried,
                 "roi": roi,
-                "exposures": 2 * len(selected),
+                "exposures": sum(len(config.cases[ci].stations) for ci in selected),
                 "rendered": done["rendered"],
                 "sensor_only": done["sensor"],
                 "truth_rewritten": done["truth"],

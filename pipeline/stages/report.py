@@ -14,6 +14,7 @@ from ..camera.exposure import case_exposures
 from ..config import Config
 from ..imaging.render.cache import exposure_name
 from ..report import figures
+from ..report.adjustment import check_point_figure
 from ..report.closed_loop import AGREEMENT, run_markdown
 from ..report.detections_overlay import detections_overlay
 from ..report.error_ellipses import error_ellipses
@@ -42,7 +43,7 @@ def write_run_report(config: Config, run_dir: Path, outcomes: list[CaseOutcome])
             images[name] = data
             captions.append((name, caption, element_id))
 
-    ok = [o for o in outcomes if o.ok]
+    ok = [o for o in outcomes if o.ok and o.adjustment is None]  # the stereo cases
     obj = build_test_object(config.test_object)
     index = {c.name: i for i, c in enumerate(config.cases)}
     if ok:
@@ -99,6 +100,12 @@ def write_run_report(config: Config, run_dir: Path, outcomes: list[CaseOutcome])
             add(f"orientation_case_{o.name}.png", orientation_figure(o.orientation, f"case {o.name}"),
                 f"Orientation from the photos, case {o.name}: Hallert's predicted m over the model beside the "
                 "measured check-point errors (docs/orientation.md)", f"fig-orientation-{o.name}")  # fmt: skip
+    for o in outcomes:
+        if o.ok and o.adjustment is not None:
+            add(f"adjustment_case_{o.name}.png", check_point_figure(o.adjustment.points, config.test_object.planes_y_m,
+                                                                    f"case {o.name}, bundle, image mode"),
+                f"Check-point errors of the bundle, case {o.name} (image mode; docs/adjustment.md)",
+                f"fig-adjustment-{o.name}")  # fmt: skip
     for name, data in images.items():
         runfolder.write_bytes(run_dir / runfolder.FIGURES_DIR / name, data)
     md = run_markdown(config, outcomes, captions)

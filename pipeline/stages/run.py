@@ -17,6 +17,7 @@ from ..config import Config
 from ..detect.bound import noise_model
 from ..detect.precision import report_markdown
 from ..errors import PipelineError, RunFolderError
+from ..report.adjustment import adjustment_columns
 from ..report.closed_loop import mode_columns
 from ..report.orientation import orientation_columns
 from .case import CaseOutcome, case_dir, run_case, run_progress, stages_of
@@ -185,6 +186,9 @@ def write_report(config: Config, run_dir: Path, outcomes: list[CaseOutcome]) -> 
                 row.update(mode_columns(prefix, o.modes[mode]))
         if o.orientation is not None:  # only cases oriented from their photos: other configs' files as before
             row.update(orientation_columns(o.orientation.summary))
+        if o.adjustment is not None:
+            row["camera"] = next(c.camera for c in config.cases if c.name == o.name)
+            row.update(adjustment_columns(o.adjustment.rows, o.adjustment.summary))
         if o.prediction is not None and o.prediction.measurable is not None and o.n_detected_per_plane is not None:
             for k, (m, d) in enumerate(zip(o.prediction.measurable.n_per_plane, o.n_detected_per_plane), start=1):
                 row[f"n_measurable_plane{k}"], row[f"n_detected_plane{k}"] = int(m), int(d)
