@@ -11,10 +11,12 @@
 # - strip5: 5 stations 2.5 m apart along X at 10 m, each a little tilted and rolled (35 mm on APS-C, 63 % overlap);
 # - ring6: a convergent ring of 6 stations on a 3 m circle parallel to the test field at 10 m, each aimed at the
 #   field's centre (omega, phi from the aim; kappa varied), with a distorted 24 mm full-frame lens;
-# - the same two with `projector_sigma_mrad: 1.0`: each model's derived coordinates are formed through projectors
-#   turned by their own 1 mrad (a stereoplotter's setting error, the reason the seed's half-photos disagreed in its
-#   Table 4B). With the models' own least-squares relative orientations approach D has nothing to absorb
-#   (docs/adjustment.md); with the turns it has.
+# - the same two as the seed's stereoplotter measured them: each model's derived coordinates formed through
+#   projectors turned by their own 1 mrad (`projector_sigma_mrad`: a setting error, the reason the seed's half-photos
+#   disagreed in its Table 4B), and in comparator mode each model measured on its own (`model_measurements:
+#   independent`; the bundle takes every model's measurements). With the models' own least-squares relative
+#   orientations approach D has nothing to absorb, and a photo's detections shared by two models are counted twice
+#   (docs/adjustment.md); the plotter cases have neither.
 # Size: 22 ROI renders of 140 targets on two planes (the front one 1.5 m nearer); about 10-20 minutes on two cores.
 name: strip
 image_sigma_um: 1.0
@@ -72,6 +74,7 @@ cases:
     adjustment:
       <<: *adjustment
       projector_sigma_mrad: 1.0
+      model_measurements: independent
   - name: ring6-plotter
     camera: FF24-distorted
     stations: *ring
@@ -79,3 +82,4 @@ cases:
       <<: *adjustment
       models: ring
       projector_sigma_mrad: 1.0
+      model_measurements: independent

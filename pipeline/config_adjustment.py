@@ -7,7 +7,7 @@ from __future__ import annotations
 
 from typing import Literal
 
-from pydantic import BaseModel, ConfigDict, Field, field_validator
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from .config_orientation import ControlConfig
 
@@ -60,6 +60,12 @@ class AdjustmentConfig(_Model):
         description="seeded rotation error of each model's projectors when its derived coordinates are formed (a "
         "stereoplotter's setting error); 0: the models' own relative orientations",
     )
+    model_measurements: Literal["shared", "independent"] = Field(
+        default="shared",
+        description="shared: a photo's detections serve every model it is in; independent: in comparator mode each "
+        "model is measured on its own (its own draw on both its photos, as a stereoplotter measures each model), "
+        "and the bundle takes every model's measurements",
+    )
     repetitions: int = Field(
         default=50, ge=0, le=MAX_REPETITIONS, description="comparator-mode draws (compare.comparator_sigma_um)"
     )
@@ -80,6 +86,16 @@ class AdjustmentConfig(_Model):
                 "fix: e.g. weightings: [7, 3, 1]"
             )
         return v
+
+    @model_validator(mode="after")
+    def _table6_needs_one_measurement(self) -> AdjustmentConfig:
+        if self.model_measurements == "independent" and self.gross_errors.count > 0:
+            raise ValueError(
+                "expected gross_errors.count 0 with model_measurements independent (Table 6 matches the bundle's "
+                "rejections to the errors injected into one measurement per photo and point), found "
+                f"{self.gross_errors.count}; fix: inject with model_measurements shared"
+            )
+        return self
 
     @field_validator("approaches")
     @classmethod

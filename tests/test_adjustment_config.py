@@ -68,6 +68,8 @@ def test_a_stereo_config_resolves_as_before_without_the_key():
         (_adjustment(gross_errors={"count": 2, "size_sigma": 0}), r"size_sigma: Input should be greater than 0"),
         (_adjustment(projector_sigma_mrad=float("nan")), r"projector_sigma_mrad: expected a finite number"),
         (_adjustment(colour="red"), r"adjustment\.colour: unknown key"),
+        (_adjustment(model_measurements="independent", gross_errors={"count": 1}),
+         r"expected gross_errors.count 0 with model_measurements independent"),
     ],
 )  # fmt: skip
 def test_bad_blocks_fail_with_path_expected_found_and_fix(data, pattern):

@@ -202,3 +202,21 @@ def test_an_approach_that_cannot_be_adjusted_is_reported_and_the_others_go_on(mo
     assert rows[("A", "case7")]["dof"] > 0 and rows[(BUNDLE, "observed")]["dof"] > 0
     assert rows[("A", "case7")]["comparator_repetitions"] == 2
     assert all(r["error"] for r in ev.repetitions if r["approach"] == "C")
+
+
+def test_models_measured_on_their_own_have_the_covariance_their_errors_show():
+    """A photo's detections in both its models count every shared measurement twice, and the models' adjustment
+    then understates its check-point errors; with each model measured on its own (its own comparator draw, as a
+    stereoplotter measures each model) D's a-priori covariance is right: mean RMSE^2 / S^2 is 1 within 3 SE of the
+    repetitions, where the shared measurements give more than 1 + 3 SE on some axis (measured 1.27 / 1.66 / 1.68)."""
+    reps, meas = 25, _measure("ring")
+    r2 = {}
+    for how in ("shared", "independent"):
+        settings = _settings("ring", approaches=("D",), weightings=(7,), bundle=False, repetitions=reps,
+                             model_measurements=how)  # fmt: skip
+        ev = evaluate_block(meas, [CAMERA] * 6, _grid(), settings, COMPARATOR_UM, 13)
+        r2[how] = np.array([np.sum(j.check_errors_mm**2, axis=0) / np.sum(j.check_var_mm2, axis=0)
+                            for (j,) in ev.realisations[1:]])  # fmt: skip
+    se = {k: v.std(axis=0, ddof=1) / np.sqrt(reps) for k, v in r2.items()}
+    assert np.all(np.abs(r2["independent"].mean(axis=0) - 1) < 3 * se["independent"])
+    assert np.any(r2["shared"].mean(axis=0) > 1 + 3 * se["shared"])

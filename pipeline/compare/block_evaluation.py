@@ -56,13 +56,25 @@ def _seed(seed: int, *key: int) -> np.random.SeedSequence:
     return np.random.SeedSequence(seed, spawn_key=key)
 
 
-def _realisation(meas: Measurements, rep: int, sigma_c_mm: float, seed: int) -> Measurements:
+def _realisation(meas: Measurements, rep: int, sigma_c_mm: float, seed: int, pairs=None) -> Measurements:
     """Repetition 0: the detections as measured; k >= 1: N(0, sigma_c) added to every film coordinate, its
-    variance added to their covariance."""
+    variance added to their covariance. pairs (models measured on their own): every model's rows are its two
+    photos' measurements of the points they share, each with its own draw."""
     if rep == 0:
         return meas
+    model = None
+    if pairs is not None:
+        rows, model = [], []
+        for j, (a, b) in enumerate(pairs):
+            shared = np.intersect1d(meas.target[meas.photo == a], meas.target[meas.photo == b])
+            at = np.flatnonzero(np.isin(meas.photo, (a, b)) & np.isin(meas.target, shared))
+            rows.append(at)
+            model.append(np.full(len(at), j))
+        meas = meas.subset(np.concatenate(rows))
+        model = np.concatenate(model)
     noise = sigma_c_mm * np.random.default_rng(_seed(seed, rep)).standard_normal(meas.film_mm.shape)
-    return Measurements(meas.photo, meas.target, meas.film_mm + noise, meas.cov_mm2 + sigma_c_mm**2 * np.eye(2))
+    return Measurements(meas.photo, meas.target, meas.film_mm + noise, meas.cov_mm2 + sigma_c_mm**2 * np.eye(2),
+                        model)  # fmt: skip
 
 
 def _with_gross_errors(meas: Measurements, settings: AdjustmentConfig, rep: int, candidates: np.ndarray):
@@ -75,7 +87,7 @@ def _with_gross_errors(meas: Measurements, settings: AdjustmentConfig, rep: int,
     inj = inject_gross_errors(meas.film_mm.ravel() * 1e3, sigma_um, min(ge.count, len(candidates)), ge.size_sigma,
                               np.random.default_rng(_seed(ge.seed, rep)), candidates)  # fmt: skip
     film = inj.observations_um.reshape(-1, 2) * 1e-3
-    return Measurements(meas.photo, meas.target, film, meas.cov_mm2), inj.indices
+    return Measurements(meas.photo, meas.target, film, meas.cov_mm2, meas.model), inj.indices
 
 
 def _control_given_m(truth_m: np.ndarray, ids: np.ndarray, settings: AdjustmentConfig, rep: int) -> np.ndarray:
@@ -124,7 +136,8 @@ def evaluate_block(meas: Measurements, cameras: Sequence[CameraModel], truth_m: 
     per_rep: list[list[Judged]] = []
     injected: list[np.ndarray] = []
     for rep in range(total):
-        real = _realisation(meas, rep, comparator_sigma_um * 1e-3, seed)
+        independent = pairs if settings.model_measurements == "independent" else None
+        real = _realisation(meas, rep, comparator_sigma_um * 1e-3, seed, independent)
         real, inj = _with_gross_errors(real, settings, rep, candidates)
         judged, _ = adjust_realisation(real, cameras, pairs, ctrl, _control_given_m(truth_m, ctrl, settings, rep),
                                        settings, _sigma0_um(real), truth_m,

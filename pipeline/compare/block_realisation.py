@@ -40,21 +40,42 @@ BUNDLE = "bundle"
 @dataclass(frozen=True)
 class Measurements:
     """What every photo measured in one realisation, stacked: photo (M,) photo index, target (M,) target id,
-    film_mm (M, 2) ideal film (x, z), cov_mm2 (M, 2, 2) their covariance."""
+    film_mm (M, 2) ideal film (x, z), cov_mm2 (M, 2, 2) their covariance; model (M,) the model a row was measured
+    for when each model is measured on its own (`model_measurements: independent`), None when a photo's
+    measurements serve every model it is in."""
 
     photo: np.ndarray
     target: np.ndarray
     film_mm: np.ndarray
     cov_mm2: np.ndarray
+    model: np.ndarray | None = None
 
     def subset(self, at: np.ndarray) -> Measurements:
-        return Measurements(self.photo[at], self.target[at], self.film_mm[at], self.cov_mm2[at])
+        model = None if self.model is None else self.model[at]
+        return Measurements(self.photo[at], self.target[at], self.film_mm[at], self.cov_mm2[at], model)
 
-    def of_photo(self, k: int) -> PhotoObservations:
-        at = self.photo == k
+    def of_photo(self, k: int, model: int | None = None) -> PhotoObservations:
+        at = (self.photo == k) & (True if model is None else self.model == model)
         return PhotoObservations(
             self.target[at], self.film_mm[at], np.sqrt(np.einsum("mii->mi", self.cov_mm2[at])) * 1e3
         )
+
+    def merged(self) -> Measurements:
+        """One row per (photo, target): the weighted mean of the models' measurements, (sum C^-1)^-1 sum C^-1 y,
+        with its covariance (sum C^-1)^-1 -- the same least-squares information as every measurement (the bundle
+        takes each (photo, point) once)."""
+        if self.model is None:
+            return self
+        key = self.photo * (int(self.target.max()) + 1) + self.target
+        _, first, inverse = np.unique(key, return_index=True, return_inverse=True)
+        info = np.linalg.inv(self.cov_mm2)
+        info_sum = np.zeros((len(first), 2, 2))
+        np.add.at(info_sum, inverse, info)
+        weighted = np.zeros((len(first), 2))
+        np.add.at(weighted, inverse, (info @ self.film_mm[:, :, None])[:, :, 0])
+        cov = np.linalg.inv(info_sum)
+        film = (cov @ weighted[:, :, None])[:, :, 0]
+        return Measurements(self.photo[first], self.target[first], film, cov)
 
 
 @dataclass(frozen=True)
@@ -273,8 +294,12 @@ def adjust_realisation(meas: Measurements, cameras: Sequence[CameraModel], pairs
     n_photos = len(cameras)
     points = np.unique(meas.target)
     check_ids = np.setdiff1d(points, control_ids)
-    photos = [meas.of_photo(k) for k in range(n_photos)]
-    models = turn_projectors(form_models(photos, list(cameras), pairs), settings.projector_sigma_mrad * 1e-3, rng)
+    if meas.model is None:
+        models = form_models([meas.of_photo(k) for k in range(n_photos)], list(cameras), pairs)
+    else:  # each model from its own measurements
+        models = [form_models([meas.of_photo(k, j) for k in range(n_photos)], list(cameras), [pair])[0]
+                  for j, pair in enumerate(pairs)]  # fmt: skip
+    models = turn_projectors(models, settings.projector_sigma_mrad * 1e-3, rng)
     sigma_m = settings.control_sigma_mm * 1e-3
     control = ControlPoints(control_ids, control_m, None if sigma_m == 0 else sigma_m)
     out, first, best = [], None, np.inf
@@ -299,7 +324,7 @@ def adjust_realisation(meas: Measurements, cameras: Sequence[CameraModel], pairs
     if settings.bundle:
         rot, pos, pts = bundle_start(first, n_photos, points)
         ctrl = Control.of(np.searchsorted(points, control_ids), control_m, sigma_m)
-        problem = BundleProblem(tuple(cameras), rot, pos, pts, points, meas, ctrl)
+        problem = BundleProblem(tuple(cameras), rot, pos, pts, points, meas.merged(), ctrl)
         judged, bundle = adjust_bundle_judged(problem, sigma0_um, check_ids, truth_m, settings.alpha,
                                               settings.w_test_alpha)  # fmt: skip
         return [*out, judged], bundle

@@ -90,7 +90,10 @@ def _case_section(name: str, rows: list[dict], summary: dict) -> list[str]:
            f"({', '.join(f'{a + 1}–{b + 1}' for a, b in summary['models'])}), {len(summary['control_ids'])} control "
            f"and {len(summary['check_ids'])} check points; {reps} comparator repetitions at σ_c = "
            f"{summary['comparator_sigma_um']:g} µm; a-priori σ0 = {math.sqrt(prior):.3g} "
-           "µm in image mode (the detector's film σ, quadratic mean).", "",
+           "µm in image mode (the detector's film σ, quadratic mean); projectors turned by "
+           f"{summary.get('projector_sigma_mrad', 0):g} mrad; models measured "
+           f"{'on their own' if summary.get('model_measurements') == 'independent' else 'from shared detections'} "
+           "in comparator mode.", "",
            "Tables 4C, 5 and 7 (image mode: σ̂0² in µm² and over σ0², eq. 12A's interval for σ0² over σ0², so "
            "that accepted = 1 inside, its p and its power against σ1² = "
            f"{summary.get('power_variance_ratio', 1.5):g} σ0²; rejected: by the 4 σ̂0 rule (models) or data "

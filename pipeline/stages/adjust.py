@@ -121,6 +121,8 @@ def adjust_case(config: Config, ci: int, folder: Path, obj, overwrite: bool = Fa
         "repetitions": case.adjustment.repetitions,
         "comparator_sigma_um": config.compare.comparator_sigma_um,
         "power_variance_ratio": case.adjustment.power_variance_ratio,
+        "projector_sigma_mrad": case.adjustment.projector_sigma_mrad,
+        "model_measurements": case.adjustment.model_measurements,
     }  # no timings: the same inputs give the same bytes (the stamp has the seconds)
     # exactly: a rendered camera's film variances are ~1e-6 um^2, below write_csv's fixed 6 decimals
     runfolder.write_csv(files[0], ev.rows, exact=True)
