@@ -10,7 +10,12 @@ finished run folder back), then print what issue 15's done-when lines ask of the
 
     python benchmarks/bench_strip.py [CONFIG] [--out RUN] [--workers 2]
 
-RUN is a new or resumable run folder (default outputs/bench-strip).
+RUN is a new or resumable run folder (default outputs/bench-strip). With --repetitions N the run's detections are
+adjusted again with N comparator repetitions (and, optionally, fewer approaches and weighting cases), nothing
+written: at 50 repetitions an acceptance rate has an SE of 3.1 %, at 1,000 of 0.7 %.
+
+    python benchmarks/bench_strip.py configs/strip.yaml --out RUN --repetitions 1000 --case strip5 \
+        --approaches D --weightings 7
 """
 
 from __future__ import annotations
@@ -19,9 +24,16 @@ import argparse
 import time
 from pathlib import Path
 
+from threadpoolctl import threadpool_limits
+
 from pipeline import runfolder
+from pipeline.camera.exposure import case_exposures
+from pipeline.compare.block_evaluation import evaluate_block
 from pipeline.config import load_config
-from pipeline.stages import run
+from pipeline.imaging.render.cache import exposure_name
+from pipeline.stages import adjust, run
+from pipeline.stages.observations import read_table
+from pipeline.testfield.grid import build_test_object
 
 
 def _f(row: dict[str, str], key: str) -> float:
@@ -60,13 +72,47 @@ def print_case(name: str, rows: list[dict[str, str]]) -> None:
         print(f"  {r['approach']:<8} {r['weighting']:<9} {image} | {comp}")
 
 
+def more_repetitions(config, out: Path, name: str, repetitions: int, approaches, weightings) -> None:
+    """The case's detections in `out` adjusted again with `repetitions` comparator draws; prints the chi-square
+    test's acceptance per adjustment with its Clopper-Pearson interval, and the mean variance ratio."""
+    ci = next(i for i, c in enumerate(config.cases) if c.name == name)
+    case = config.cases[ci]
+    changes = {"repetitions": repetitions}
+    changes.update({"approaches": tuple(approaches)} if approaches else {})
+    changes.update({"weightings": tuple(weightings)} if weightings else {})
+    settings = case.adjustment.model_copy(update=changes)
+    folder = out / runfolder.CASES_DIR / name
+    tables = [read_table(folder / exposure_name(k) / runfolder.DETECTIONS_CSV) for k in range(len(case.stations))]
+    meas = adjust.measurements(tables, name)
+    cameras = [e.camera for e in case_exposures(config, case)]
+    t0 = time.perf_counter()
+    with threadpool_limits(limits=1, user_api="blas"):
+        ev = evaluate_block(meas, cameras, build_test_object(config.test_object).points_m, settings,
+                            config.compare.comparator_sigma_um, 2026)  # fmt: skip
+    print(f"case {name}: {repetitions} comparator repetitions in {time.perf_counter() - t0:.0f} s")
+    for r in ev.rows:
+        if r.get("error"):
+            continue
+        print(f"  {r['approach']:<8} {r['weighting']:<9} accepted {r['comparator_accept_rate']:.1%} "
+              f"({r['comparator_accept_lo']:.1%}-{r['comparator_accept_hi']:.1%}), mean sigma0_hat^2 / sigma0^2 "
+              f"{r['comparator_variance_ratio']:.4f}")  # fmt: skip
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("config", nargs="?", default="configs/strip.yaml")
     parser.add_argument("--out", default="outputs/bench-strip")
     parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--repetitions", type=int, default=None, help="adjust the run's detections again, N draws")
+    parser.add_argument("--case", action="append", default=None, help="with --repetitions: this case (repeatable)")
+    parser.add_argument("--approaches", nargs="*", default=None, help="with --repetitions: e.g. D")
+    parser.add_argument("--weightings", nargs="*", type=int, default=None, help="with --repetitions: e.g. 7")
     args = parser.parse_args()
     config = load_config(args.config)
+    if args.repetitions is not None:
+        for name in args.case or [c.name for c in config.cases if c.adjustment is not None]:
+            more_repetitions(config, Path(args.out), name, args.repetitions, args.approaches, args.weightings)
+        return
     t0 = time.perf_counter()
     out = run.main(config, Path(args.out), workers=args.workers, show_progress=False)
     print(f"{args.config}: run folder {out} ({time.perf_counter() - t0:.0f} s, a finished run is read back)")

@@ -220,3 +220,25 @@ def test_models_measured_on_their_own_have_the_covariance_their_errors_show():
     se = {k: v.std(axis=0, ddof=1) / np.sqrt(reps) for k, v in r2.items()}
     assert np.all(np.abs(r2["independent"].mean(axis=0) - 1) < 3 * se["independent"])
     assert np.any(r2["shared"].mean(axis=0) > 1 + 3 * se["shared"])
+
+
+def test_an_observation_whose_removal_leaves_the_adjustment_unsolvable_is_kept():
+    """Data snooping once took a point's last depth-fixing ray (a point on two level photos without its second x):
+    the bundle refused the singular point and the whole case failed. The rejection now keeps such an observation
+    and tries the next largest: here observation 2 (score 9) cannot go, observation 5 (score 6) can."""
+    from pipeline.compare.block_realisation import reject_one_at_a_time
+    from pipeline.errors import AdjustmentError
+
+    scores = np.array([0.5, 1.0, 9.0, 0.2, 0.1, 6.0, 0.3, 0.4])
+
+    class Result:
+        def __init__(self, keep):
+            self.keep, self.dof = keep, 10
+
+    def adjust(keep):
+        if not keep[2]:
+            raise AdjustmentError("bundle: a point block singular")
+        return Result(keep)
+
+    first, last, keep, rejected = reject_one_at_a_time(adjust, 8, lambda r: scores[r.keep], 3.29)
+    assert rejected == [5] and keep[2] and not keep[5] and first.keep.all() and last.keep is keep

@@ -19,7 +19,7 @@ from ..adjustment.bundle import Bundle, adjust_bundle
 from ..adjustment.check_point_precision import check_point_ratios, eq17_standard_errors_mm
 from ..adjustment.derived_observations import PhotoObservations, StereoModel, derived_film_mm, form_models
 from ..adjustment.derived_weights import SEED_CASES
-from ..adjustment.gross_errors import data_snooping, w_statistics
+from ..adjustment.gross_errors import w_critical_value, w_statistics
 from ..adjustment.independent_models import ControlPoints, ModelAdjustment, adjust_models
 from ..adjustment.joint_covariance import bundle_points_joint_cov_m2, model_points_joint_cov_m2
 from ..adjustment.observations import Control, film_observations
@@ -170,6 +170,39 @@ def _judge(approach, weighting, s0_sq, s0_sq_prior, dof, n_obs, rejected, iterat
                   var_mm2, points_m, float(normality_p), float(quadratic_form), cov_mm2)  # fmt: skip
 
 
+def reject_one_at_a_time(adjust, n: int, score, critical: float, max_share: float = 0.1):
+    """Drop the observation with the largest score beyond `critical` and adjust again, until none is left, 10 % are
+    gone or one more would leave no redundancy. An observation whose removal leaves the adjustment unsolvable (the
+    last ray that fixed a point's depth: a point on two level photos without its second x, say) is kept, marked,
+    and the next largest tried. adjust(keep (n,) bool) -> result; score(result) -> (kept,) with NaN for the
+    untestable. Returns (first result, last result, keep, rejected indices in order)."""
+    keep = np.ones(n, dtype=bool)
+    res = first = adjust(keep)
+    rejected: list[int] = []
+    protected: set[int] = set()
+    while len(rejected) < max_share * n and res.dof > 1:
+        s = score(res)
+        kept = np.flatnonzero(keep)
+        for pos in np.argsort(-np.nan_to_num(s, nan=-np.inf)):
+            if not s[pos] > critical:
+                return first, res, keep, rejected
+            if kept[pos] in protected:
+                continue
+            trial = keep.copy()
+            trial[kept[pos]] = False
+            try:
+                res = adjust(trial)
+            except AdjustmentError:
+                protected.add(int(kept[pos]))
+                continue
+            keep = trial
+            rejected.append(int(kept[pos]))
+            break
+        else:
+            break
+    return first, res, keep, rejected
+
+
 def _standardized(res: ModelAdjustment) -> np.ndarray:
     """(m,) |v_i| / (sigma0_hat sigma_i / sigma0) of every row in keep order (derived coordinates, then weighted
     control): the seed's rule "larger than 4 sigma0_hat" in each residual's own a-priori sigma (the diagonal of
@@ -187,20 +220,14 @@ def adjust_models_judged(models, control: ControlPoints, approach: str, weightin
     residual beyond k sigma0_hat dropped and the adjustment repeated, until none is left or 10 % are gone).
     diagnostics: also Baarda's w of the final adjustment for the normality test (a dense inverse: image mode)."""
     n = 2 * sum(2 * len(m.ids) for m in models) + (0 if control.sigma_m is None else control.sigma_m.size)
-    keep = np.ones(n, dtype=bool)
+    calls = []
 
-    def adjust(diag: bool) -> ModelAdjustment:
+    def adjust(keep: np.ndarray) -> ModelAdjustment:
+        calls.append(keep)
         return adjust_models(models, control, approach, weighting, sigma0_um=sigma0_um, keep=keep.copy(),
-                             diagnostics=diag)  # fmt: skip
+                             diagnostics=diagnostics and len(calls) == 1)  # fmt: skip
 
-    res = first = adjust(diagnostics)
-    while (~keep).sum() < 0.1 * n and res.dof > 1:
-        z = _standardized(res)
-        worst = int(np.argmax(z))
-        if not z[worst] > k:
-            break
-        keep[np.flatnonzero(keep)[worst]] = False
-        res = adjust(False)
+    first, res, keep, _ = reject_one_at_a_time(adjust, n, _standardized, k)
     z = w_statistics(first.test_residuals(), sigma0_um) if diagnostics else np.full(1, np.nan)
     at = np.searchsorted(res.point_ids, check_ids)
     judged = _judge(approach, res.weighting.name, first.sigma0_sq_hat_um2, sigma0_um**2, first.dof, n, (),
@@ -258,7 +285,6 @@ def adjust_bundle_judged(problem: BundleProblem, sigma0_um: float, check_ids: np
     """The bundle on the original film coordinates after Baarda's data snooping (a-priori sigma0 = 1 against the
     measurements' covariances, reported in um^2 as sigma0_um^2)."""
     last: dict[str, Bundle] = {}
-    results: list[AdjustmentResiduals] = []
     n_coords = 2 * len(problem.meas.target)
 
     def adjust(keep: np.ndarray) -> AdjustmentResiduals:
@@ -266,19 +292,20 @@ def adjust_bundle_judged(problem: BundleProblem, sigma0_um: float, check_ids: np
         last["result"] = b
         v, q = b.whitened_residuals()
         dof = b.redundancy - int((~keep).sum())
-        results.append(AdjustmentResiduals(v_um=sigma0_um * v[keep], dof=dof, qvv_diag=q[keep]))
-        return results[-1]
+        return AdjustmentResiduals(v_um=sigma0_um * v[keep], dof=dof, qvv_diag=q[keep])
 
     weighted = np.isfinite(problem.control.sigma_m) & (problem.control.sigma_m > 0)
     n = n_coords + int(weighted.sum())
-    run = data_snooping(adjust, n, sigma0_um, w_alpha)
-    b, first = last["result"], results[0]
+    first, final, _, rejected = reject_one_at_a_time(
+        adjust, n, lambda r: np.abs(w_statistics(r, sigma0_um)), w_critical_value(w_alpha)
+    )
+    b = last["result"]
     at = np.searchsorted(problem.point_ids, check_ids)
     s0_sq = first.sigma0_sq_hat_um2
-    judged = _judge(BUNDLE, "observed", s0_sq, sigma0_um**2, first.dof, n, run.rejected, b.iterations, check_ids,
+    judged = _judge(BUNDLE, "observed", s0_sq, sigma0_um**2, first.dof, n, tuple(rejected), b.iterations, check_ids,
                     b.points_m[at], bundle_points_joint_cov_m2(b, at), truth_m, w_statistics(first, sigma0_um),
                     s0_sq * first.dof / sigma0_um**2, alpha)  # fmt: skip
-    return replace(judged, sigma0_sq_after_um2=run.result.sigma0_sq_hat_um2, dof_after=run.result.dof), b
+    return replace(judged, sigma0_sq_after_um2=final.sigma0_sq_hat_um2, dof_after=final.dof), b
 
 
 def adjust_realisation(meas: Measurements, cameras: Sequence[CameraModel], pairs, control_ids: np.ndarray,
