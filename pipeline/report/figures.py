@@ -60,7 +60,13 @@ def error_vectors(points_m: np.ndarray, errors_mm: np.ndarray, plane: np.ndarray
     points_m: (N, 3) true points; errors_mm: (N, 3); plane: (N,) plane index.
     """
     n = len(planes_y_m)
-    fig, axs = plt.subplots(1, n, figsize=(4.2 * n, 3.6), sharey=True, squeeze=False)
+    span = np.ptp(points_m[:, [0, 2]], axis=0) if len(points_m) else np.ones(2)
+    if span[0] > 2 * span[1]:  # a wide field: the planes one above the other, each as wide as the figure
+        fig, axs = plt.subplots(n, 1, figsize=(8.4, n * (6.6 * span[1] / span[0] + 1.1) + 0.7), sharex=True,
+                                squeeze=False)  # fmt: skip
+        axs = axs.T
+    else:
+        fig, axs = plt.subplots(1, n, figsize=(4.2 * n, 3.6), sharey=True, squeeze=False)
     scale = np.percentile(np.hypot(errors_mm[:, 0], errors_mm[:, 2]), 90) or 1.0
     vmax = np.abs(errors_mm[:, 1]).max() or 1.0
     for k, ax in enumerate(axs[0]):
@@ -71,9 +77,10 @@ def error_vectors(points_m: np.ndarray, errors_mm: np.ndarray, plane: np.ndarray
                           scale=scale / 0.8)  # fmt: skip
         ax.set_title(f"plane {k + 1} (Y = {planes_y_m[k]:g} m), {int(on.sum())} points", fontsize=9)
         ax.set_xlabel("X (m)")
-        ax.set_aspect("equal", adjustable="datalim")
+        ax.set_aspect("equal", adjustable="box")  # datalim with a shared axis shrank a wide field's X to its Z range
         ax.grid(alpha=0.3)
-    axs[0][0].set_ylabel("Z (m)")
+    for ax in axs[0] if span[0] > 2 * span[1] else axs[0][:1]:
+        ax.set_ylabel("Z (m)")
     if plane.size:
         fig.colorbar(q, ax=axs[0].tolist(), label="Y error (mm)")
     fig.suptitle(f"{title}: arrows = (X, Z) error, {scale:.2g} mm ≈ 0.8 m")
