@@ -180,6 +180,29 @@ def _orientation(rng: np.random.Generator, n_targets: int) -> Any:
     }
 
 
+def _block(rng: np.random.Generator, stations: list[dict], n_targets: int) -> tuple[list[dict], dict[str, Any]]:
+    """A strip or ring: the pair's stations continued along their base (2 to 6 in all), and an `adjustment:`
+    block with its control (as an orientation's) and random settings."""
+    a, b = (np.asarray(s["position_m"], dtype=float) for s in stations)
+    n = int(rng.integers(2, 7))
+    out = [dict(stations[k % 2], position_m=[_r(x) for x in a + k * (b - a)]) for k in range(n)]
+    control = _orientation(rng, n_targets)
+    block: dict[str, Any] = {
+        "models": "ring" if n >= 3 and rng.random() < 0.3 else "strip",
+        "control": control["control"] if isinstance(control, dict) else {"pattern": "corners4"},
+        "control_sigma_mm": _r(rng.uniform(0, 2)) if rng.random() < 0.5 else 0.0,
+        "approaches": [str(x) for x in rng.choice(list("ACDEF"), size=int(rng.integers(1, 4)), replace=False)],
+        "weightings": [int(x) for x in rng.choice(7, size=int(rng.integers(1, 4)), replace=False) + 1],
+        "projector_sigma_mrad": _r(rng.uniform(0, 2)) if rng.random() < 0.3 else 0.0,
+        "repetitions": int(rng.integers(0, 60)),
+    }
+    if rng.random() < 0.3:
+        block["gross_errors"] = {"count": int(rng.integers(0, 5)), "size_sigma": _r(rng.uniform(3, 10))}
+    elif rng.random() < 0.3:
+        block["model_measurements"] = "independent"
+    return out, block
+
+
 def _sensor(rng: np.random.Generator) -> dict[str, Any]:
     if rng.random() < 0.3:
         return {"white_e": None, "read_noise_e": 0, "bits": None}
@@ -232,6 +255,10 @@ def valid_config(rng: np.random.Generator) -> dict[str, Any]:
             case["published"] = _published(rng, len(planes))
         if rng.random() < 0.25:
             case["orientation"] = _orientation(rng, n_targets)
+        if rng.random() < 0.15:  # a strip or ring instead: no stereo settings beside its block
+            case["stations"], case["adjustment"] = _block(rng, case["stations"], n_targets)
+            for key in ("coverage_mm", "published", "orientation"):
+                case.pop(key, None)
         cases.append(case)
     cfg: dict[str, Any] = {
         "name": str(_name(rng)),
