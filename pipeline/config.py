@@ -16,7 +16,7 @@ from pathlib import Path
 from typing import Annotated, Any, Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import Field, ValidationError, field_validator, model_validator
 
 from .camera.frames import cam_from_object
 from .config_adjustment import MAX_PHOTOS, AdjustmentConfig, check_block_case
@@ -31,6 +31,7 @@ from .config_camera import (
 from .config_camera import Distortion as Distortion  # re-exported: the config's names stay importable from here
 from .config_file import read_config_yaml
 from .config_geometry import check_bases, check_planes_in_front
+from .config_model import ConfigModel
 from .config_orientation import OrientationConfig, check_control
 from .errors import ConfigError
 
@@ -64,12 +65,7 @@ def _safe_name(name: str) -> str:
     return safe or "case1"
 
 
-class _Model(BaseModel):
-    # allow_inf_nan: .inf or .nan in a YAML number is a mistake, never a setting (it put inf in every column)
-    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
-
-
-class AxisRange(_Model):
+class AxisRange(ConfigModel):
     """An inclusive, evenly spaced coordinate range in metres."""
 
     start: Coordinate
@@ -98,7 +94,7 @@ class AxisRange(_Model):
         return self.start + self.step * np.arange(self.count())
 
 
-class TestObjectConfig(_Model):
+class TestObjectConfig(ConfigModel):
     """Parallel target planes Y = const, each carrying a regular X × Z grid of circular targets."""
 
     planes_y_m: tuple[Coordinate, ...] = (0.0, 2.0, 3.0)
@@ -142,7 +138,7 @@ class TestObjectConfig(_Model):
         return np.concatenate([np.column_stack([xx.ravel(), np.full(xx.size, y), zz.ravel()]) for y in self.planes_y_m])
 
 
-class SensorConfig(_Model):
+class SensorConfig(ConfigModel):
     """Sensor model applied to the linear rendered image (radiance 1.0 = white target), in this order:
     Gaussian blur, photon shot noise, read noise, saturation, quantisation (pipeline/sensor.py).
 
@@ -188,7 +184,7 @@ class SensorConfig(_Model):
         return self.blur_sigma_px == 0 and self.white_e is None and self.read_noise_e == 0 and self.bits is None
 
 
-class RenderConfig(_Model):
+class RenderConfig(ConfigModel):
     """How the render stage turns the test object and the stations into images (docs/render.md)."""
 
     spp: int = Field(default=4, ge=1, le=1024, description="samples per pixel, a power of two")
@@ -223,7 +219,7 @@ class RenderConfig(_Model):
         return v
 
 
-class StationConfig(_Model):
+class StationConfig(ConfigModel):
     """An exposure station: projection centre and attitude.
 
     `rotation_deg` = (omega, phi, kappa) in degrees about the object X, Z and Y axes, applied in that order
@@ -243,7 +239,7 @@ class StationConfig(_Model):
         return all(abs(a) < 1e-12 for a in self.rotation_deg)
 
 
-class PublishedCoverage(_Model):
+class PublishedCoverage(ConfigModel):
     """Stereo coverage on the farthest plane as printed (m, relative to station 1); null where illegible."""
 
     H1B: Coordinate | None = None
@@ -252,7 +248,7 @@ class PublishedCoverage(_Model):
     V2B: Coordinate | None = None
 
 
-class PublishedCase(_Model):
+class PublishedCase(ConfigModel):
     """Figures printed in a source paper for a case; compared with, never used as results."""
 
     source: str = ""
@@ -264,7 +260,7 @@ class PublishedCase(_Model):
     note: str = ""
 
 
-class CaseConfig(_Model):
+class CaseConfig(ConfigModel):
     """A layout to photograph: two stations to predict, render, detect and triangulate (a stereo case), or 2 to
     MAX_PHOTOS with an `adjustment:` block, rendered, detected and adjusted as a strip or ring."""
 
@@ -324,14 +320,14 @@ class CaseConfig(_Model):
         return v
 
 
-class SimulationConfig(_Model):
+class SimulationConfig(ConfigModel):
     # bounded so that a typo (1e12) is refused instead of filling memory: 10^7 trials of a few hundred points
     # is already hours and gigabytes
     trials: int = Field(default=10_000, ge=2, le=10_000_000)
     seed: int = Field(default=0, ge=0)
 
 
-class CompareConfig(_Model):
+class CompareConfig(ConfigModel):
     """How measured accuracy is obtained from the detections (docs/dataflow.md, compare stage)."""
 
     comparator_sigma_um: float = Field(
@@ -348,7 +344,7 @@ class CompareConfig(_Model):
     seed: int = Field(default=0, ge=0)
 
 
-class Config(_Model):
+class Config(ConfigModel):
     """A whole run."""
 
     name: str = "run"

@@ -7,8 +7,9 @@ from __future__ import annotations
 
 from typing import Literal
 
-from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+from pydantic import Field, field_validator, model_validator
 
+from .config_model import ConfigModel
 from .config_orientation import ControlConfig
 
 APPROACH_NAMES = ("A", "C", "D", "E", "F")
@@ -20,11 +21,7 @@ MAX_PHOTOS = 50
 MAX_REPETITIONS = 10_000
 
 
-class _Model(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
-
-
-class GrossErrorsConfig(_Model):
+class GrossErrorsConfig(ConfigModel):
     """Gross errors injected into the film coordinates before the adjustments (seeded), to measure what the
     4 sigma0_hat rule and Baarda's data snooping find (the Table 6-like columns of adjustment.csv)."""
 
@@ -36,7 +33,7 @@ class GrossErrorsConfig(_Model):
     seed: int = Field(default=0, ge=0)
 
 
-class AdjustmentConfig(_Model):
+class AdjustmentConfig(ConfigModel):
     """A case of N >= 2 photos adjusted as a block: each model (consecutive pair; for a ring also the last with the
     first) relatively oriented from its photos' detections, its derived image coordinates (eq. 1A, 1B), the
     simultaneous adjustment in each approach and weighting case, and a bundle on the original coordinates; control

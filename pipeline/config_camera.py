@@ -7,9 +7,10 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+from pydantic import Field, field_validator, model_validator
 
 from .camera.model import CameraModel
+from .config_model import ConfigModel
 
 # A principal distance beyond 10 m, a film side beyond 1 m or a pixel beyond 1 mm is a unit mistake (m for mm,
 # mm for um), not a camera.
@@ -22,12 +23,7 @@ MAX_PIXEL_PITCH_UM = 1_000.0
 MAX_IMAGE_PIXELS = 1_000_000_000
 
 
-class _Model(BaseModel):
-    # allow_inf_nan: .inf or .nan in a YAML number is a mistake, never a setting (it put inf in every column)
-    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
-
-
-class Distortion(_Model):
+class Distortion(ConfigModel):
     """Brown–Conrady lens distortion on film coordinates in mm from the principal point (radial k1 mm^-2, k2
     mm^-4, k3 mm^-6; decentring p1, p2 mm^-1) and the affinity b1, b2 (camera/model.py gives the equations).
 
@@ -81,7 +77,7 @@ def check_distortion(camera: CameraConfig, film_mm: tuple[float, float], what: s
         )
 
 
-class CameraConfig(_Model):
+class CameraConfig(ConfigModel):
     """A metric camera: interior orientation and sensor sampling."""
 
     name: str

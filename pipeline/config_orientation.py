@@ -7,7 +7,9 @@ from __future__ import annotations
 from typing import Any, Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import Field, model_validator
+
+from .config_model import ConfigModel
 
 # The binding minimum of control points: the 7-parameter similarity needs 3 not on a line, Hallert's plan adjustment
 # (4 parameters) 3 for its mu, his height adjustment (3 parameters: shift and two tilts) 4 for its mu. Four, not all
@@ -19,12 +21,7 @@ CONTROL_PATTERNS = ("corners4", "spread8", "every_nth")
 _COLLINEAR_RATIO = 1e-8
 
 
-class _Model(BaseModel):
-    # allow_inf_nan: .inf or .nan in a YAML number is a mistake, never a setting (it put inf in every column)
-    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
-
-
-class ControlConfig(_Model):
+class ControlConfig(ConfigModel):
     """Which targets are control points (known object coordinates); every other target measured on both photos is
     a check point. Exactly one of `pattern` (chosen among the targets measured on both photos, testfield/control.py)
     or `ids` (explicit target ids of the test object)."""
@@ -62,7 +59,7 @@ class ControlConfig(_Model):
         return self
 
 
-class OrientationConfig(_Model):
+class OrientationConfig(ConfigModel):
     """How a case is oriented. `known` (the default): the stations of the config are the exterior orientation.
     `photos`: relative orientation from the two photos' detections, then absolute orientation by a 7-parameter
     similarity to control points whose coordinates carry N(0, control_sigma_mm) noise (docs/orientation.md)."""
