@@ -8,7 +8,7 @@ numpy/scipy, no I/O.
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from scipy import stats
@@ -39,7 +39,8 @@ class BlockEvaluation:
     control_ids: np.ndarray
     check_ids: np.ndarray
     pairs: list[tuple[int, int]]
-    realisations: list[list[Judged]]  # every repetition's judged adjustments (image mode first)
+    realisations: list[list[Judged]]  # every repetition's judged adjustments (image mode first); the check points'
+    # joint covariance is kept for image mode and the first comparator repetition only
 
 
 def model_pairs(settings: AdjustmentConfig, n_photos: int) -> list[tuple[int, int]]:
@@ -142,6 +143,8 @@ def evaluate_block(meas: Measurements, cameras: Sequence[CameraModel], truth_m: 
         judged, _ = adjust_realisation(real, cameras, pairs, ctrl, _control_given_m(truth_m, ctrl, settings, rep),
                                        settings, _sigma0_um(real), truth_m,
                                        np.random.default_rng(_seed(seed, rep, 1)), diagnostics=rep == 0)  # fmt: skip
+        if rep >= 2:  # only image mode's Table 11 needs the joint covariance; (3n)^2 per adjustment adds up
+            judged = [replace(j, check_cov_mm2=np.zeros((0, 0))) for j in judged]
         per_rep.append(judged)
         injected.append(inj)
         if progress is not None:

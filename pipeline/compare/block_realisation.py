@@ -129,6 +129,7 @@ class Judged:
         return check_point_ratios(self.check_errors_mm, self.check_var_mm2, level, self.check_cov_mm2)
 
     def eq17(self):
+        """Eq. 17's S_U, S_V, S_W, S_P over the check points (check_point_precision.py)."""
         return eq17_standard_errors_mm(self.check_var_mm2)
 
 
