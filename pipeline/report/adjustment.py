@@ -24,6 +24,11 @@ def _g(v: float, digits: int = 4) -> str:
     return significant(v, digits)
 
 
+def _p(v: float) -> str:
+    """A p-value: 2 significant digits, and "< 0.0001" below (derived observations reach 1e-50)."""
+    return "–" if not math.isfinite(v) else ("< 0.0001" if v < 1e-4 else significant(v, 2))
+
+
 def _inside(v: float, lo: float, hi: float) -> bool:
     return lo < v < hi
 
@@ -111,7 +116,7 @@ def _case_section(name: str, rows: list[dict], summary: dict) -> list[str]:
         out.append(f"| {r['approach']} | {r['weighting']} | {_g(_f(r, 'sigma0_sq_um2'))} | "
                    f"{_g(_f(r, 'sigma0_sq_um2') / prior, 3)} | {int(_f(r, 'dof'))} | "
                    f"{_g(_f(r, 'chi2_lo_um2') / prior, 3)}–{_g(_f(r, 'chi2_hi_um2') / prior, 3)} | "
-                   f"{_g(_f(r, 'chi2_p'), 2)} | {acc} | {int(_f(r, 'n_rejected'))} | {_g(_f(r, 'chi2_power'), 2)} | "
+                   f"{_p(_f(r, 'chi2_p'))} | {acc} | {int(_f(r, 'n_rejected'))} | {_g(_f(r, 'chi2_power'), 2)} | "
                    f"{comp} | {_g(_f(r, 'comparator_variance_ratio'), 3)} |")  # fmt: skip
     out += ["", "Table 11 (image mode): eq. 17's S over the check points, their RMSE against truth, and RMSE / S "
             "with its 95 % interval; comparator: √(mean RMSE² / S²) over the repetitions, interval from their "

@@ -172,12 +172,13 @@ def run_markdown(config: Config, outcomes, figure_names: list[tuple[str, str, st
     failed = [o for o in outcomes if not o.ok]
     out = [f"# Measured against predicted accuracy: {config.name}", ""]
     out.extend(headline_markdown(outcomes))
+    stereo = any(c.adjustment is None for c in config.cases)
     out.append(
-        f"{len(finished)} of {len(outcomes)} cases finished. Measured = RMS of triangulated (least-squares "
-        "intersection) "
-        "minus true coordinates over the targets detected on both photos, pooled over repetitions. The 95 % "
-        "interval is where measured / predicted falls when the prediction is right."
-    )
+        f"{len(finished)} of {len(outcomes)} cases finished."
+        + (" Measured = RMS of triangulated (least-squares intersection) minus true coordinates over the targets "
+           "detected on both photos, pooled over repetitions. The 95 % interval is where measured / predicted "
+           "falls when the prediction is right." if stereo else " Every case is a strip or ring (below).")
+    )  # fmt: skip
     out.append("")
     if ok:
         out.extend(_table1(config, ok))
