@@ -17,7 +17,8 @@
 #   independent`; the bundle takes every model's measurements). With the models' own least-squares relative
 #   orientations approach D has nothing to absorb, and a photo's detections shared by two models are counted twice
 #   (docs/adjustment.md); the plotter cases have neither.
-# Size: 22 ROI renders of 140 targets on two planes (the front one 1.5 m nearer); about 10-20 minutes on two cores.
+# Size: 22 ROI renders of 140 targets on two planes (the front one 1.5 m nearer); about 6-7 minutes on two cores
+# with --workers 2.
 name: strip
 image_sigma_um: 1.0
 simulation: {trials: 200, seed: 2002}
