@@ -30,6 +30,7 @@ from pipeline import runfolder
 from pipeline.camera.exposure import case_exposures
 from pipeline.compare.block_evaluation import evaluate_block
 from pipeline.config import load_config
+from pipeline.errors import PipelineError
 from pipeline.imaging.render.cache import exposure_name
 from pipeline.stages import adjust, run
 from pipeline.stages.observations import read_table
@@ -114,7 +115,10 @@ def main() -> None:
             more_repetitions(config, Path(args.out), name, args.repetitions, args.approaches, args.weightings)
         return
     t0 = time.perf_counter()
-    out = run.main(config, Path(args.out), workers=args.workers, show_progress=False)
+    try:
+        out = run.main(config, Path(args.out), workers=args.workers, show_progress=False)
+    except PipelineError as exc:  # e.g. --out holds a run of another config
+        raise SystemExit(f"error: {exc}") from None
     print(f"{args.config}: run folder {out} ({time.perf_counter() - t0:.0f} s, a finished run is read back)")
     print("s0^2/s0^2 = the global test's sigma0_hat^2 over the a-priori sigma0^2 (image mode); * = outside its 95 %")
     for case in config.cases:
