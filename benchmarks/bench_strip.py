@@ -49,7 +49,7 @@ def _ratio(row: dict[str, str], key: str) -> str:
 
 def print_case(name: str, rows: list[dict[str, str]]) -> None:
     print(f"\ncase {name}")
-    print(f"  {'approach':<8} {'weighting':<9} {'s0^2/s0^2':>9} {'dof':>5} {'accepted':>8} {'comparator accepted':>26} "
+    print(f"  {'approach':<8} {'weighting':<9} {'s0^2/s0^2':>9} {'dof':>5} {'accepted':>8} {'comparator accepted':>43} "
           f"{'D<=A':>5} {'D<=A reps':>9}  {'vs bundle rms / max':>19}")  # fmt: skip
     for r in rows:
         if r.get("error"):
@@ -57,13 +57,14 @@ def print_case(name: str, rows: list[dict[str, str]]) -> None:
             continue
         ratio = _f(r, "sigma0_sq_um2") / _f(r, "sigma0_sq_prior_um2")
         comp = (f"{_f(r, 'comparator_accept_rate'):.0%} of {int(_f(r, 'comparator_repetitions'))} "
-                f"({_f(r, 'comparator_accept_lo'):.0%}-{_f(r, 'comparator_accept_hi'):.0%})")  # fmt: skip
+                f"({_f(r, 'comparator_accept_lo'):.0%}-{_f(r, 'comparator_accept_hi'):.0%}); derived df "
+                f"{_f(r, 'comparator_accept_derived_rate'):.0%}")  # fmt: skip
         d_le_a = r.get("d_le_a", "") or "-"
         reps = f"{_f(r, 'comparator_d_le_a_rate'):.0%}" if r.get("comparator_d_le_a_rate") else "-"
         vs = (f"{_f(r, 'vs_bundle_rms_z'):.2f} / {_f(r, 'vs_bundle_max_z'):.2f}, "
               f"{_f(r, 'comparator_vs_bundle_rms_z'):.2f}") if r.get("vs_bundle_rms_z") else "-"  # fmt: skip
         print(f"  {r['approach']:<8} {r['weighting']:<9} {ratio:>9.3f} {r['dof']:>5} {r['chi2_accepted']:>8} "
-              f"{comp:>26} {d_le_a:>5} {reps:>9}  {vs:>19}")  # fmt: skip
+              f"{comp:>43} {d_le_a:>5} {reps:>9}  {vs:>19}")  # fmt: skip
     print("  Table 11, RMSE / S per axis U (X), V (Z), W (Y): image mode | comparator, pooled")
     for r in rows:
         if r.get("error"):
@@ -95,7 +96,9 @@ def more_repetitions(config, out: Path, name: str, repetitions: int, approaches,
         if r.get("error"):
             continue
         print(f"  {r['approach']:<8} {r['weighting']:<9} accepted {r['comparator_accept_rate']:.1%} "
-              f"({r['comparator_accept_lo']:.1%}-{r['comparator_accept_hi']:.1%}), mean sigma0_hat^2 / sigma0^2 "
+              f"({r['comparator_accept_lo']:.1%}-{r['comparator_accept_hi']:.1%}), with the derived df "
+              f"{r['comparator_accept_derived_rate']:.1%} ({r['comparator_accept_derived_lo']:.1%}-"
+              f"{r['comparator_accept_derived_hi']:.1%}), mean sigma0_hat^2 / sigma0^2 "
               f"{r['comparator_variance_ratio']:.4f}")  # fmt: skip
 
 

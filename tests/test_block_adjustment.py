@@ -208,18 +208,27 @@ def test_models_measured_on_their_own_have_the_covariance_their_errors_show():
     """A photo's detections in both its models count every shared measurement twice, and the models' adjustment
     then understates its check-point errors; with each model measured on its own (its own comparator draw, as a
     stereoplotter measures each model) D's a-priori covariance is right: mean RMSE^2 / S^2 is 1 within 3 SE of the
-    repetitions, where the shared measurements give more than 1 + 3 SE on some axis (measured 1.27 / 1.66 / 1.68)."""
+    repetitions, where the shared measurements give more than 1 + 3 SE on some axis (measured 1.27 / 1.66 / 1.68).
+    Measured on their own, D's global test at unit weight is a chi-square with df - sum_j (N_j - 5) (each model's
+    derived coordinates are its measured ones projected onto its coplanarity: 3 N_j + 5 values in 4 N_j)."""
     reps, meas = 25, _measure("ring")
-    r2 = {}
+    r2, calibration = {}, {}
     for how in ("shared", "independent"):
         settings = _settings("ring", approaches=("D",), weightings=(7,), bundle=False, repetitions=reps,
                              model_measurements=how)  # fmt: skip
         ev = evaluate_block(meas, [CAMERA] * 6, _grid(), settings, COMPARATOR_UM, 13)
         r2[how] = np.array([np.sum(j.check_errors_mm**2, axis=0) / np.sum(j.check_var_mm2, axis=0)
                             for (j,) in ev.realisations[1:]])  # fmt: skip
+        # the global test's statistic against the derived observations' own count of values
+        calibration[how] = np.array([j.sigma0_sq_um2 * j.dof / j.sigma0_sq_um2_prior / j.dof_derived
+                                     for (j,) in ev.realisations[1:]])  # fmt: skip
     se = {k: v.std(axis=0, ddof=1) / np.sqrt(reps) for k, v in r2.items()}
     assert np.all(np.abs(r2["independent"].mean(axis=0) - 1) < 3 * se["independent"])
     assert np.any(r2["shared"].mean(axis=0) > 1 + 3 * se["shared"])
+    # measured on their own, D's chi-square at unit weight has df - sum_j (N_j - 5): mean 1 within 3 SE
+    dof = ev.realisations[1][0].dof_derived
+    assert abs(calibration["independent"].mean() - 1) < 3 * np.sqrt(2 / (dof * reps))
+    assert calibration["shared"].mean() < 1 - 3 * np.sqrt(2 / (dof * reps))  # shared: the count is too high
 
 
 def test_an_observation_whose_removal_leaves_the_adjustment_unsolvable_is_kept():

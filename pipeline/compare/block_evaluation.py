@@ -223,7 +223,9 @@ def _row(k: int, per_rep: list[list[Judged]], injected, settings: AdjustmentConf
                                                                             settings.alpha)),
                               "n_observations": j.n_observations, "n_rejected": j.n_rejected,
                               "sigma0_sq_after_rejection_um2": j.sigma0_sq_after_um2,
-                              "dof_after_rejection": j.dof_after}  # fmt: skip
+                              "dof_after_rejection": j.dof_after, "dof_derived": j.dof_derived,
+                              "chi2_derived_p": j.chi2_derived_p,
+                              "chi2_derived_accepted": int(j.accepted_derived(settings.alpha))}  # fmt: skip
     row.update(_uvw_row("", j))
     for axis, r in j.table11().items():
         row.update({f"check_ratio_{axis}": r.ratio, f"check_ratio_{axis}_lo": r.lo, f"check_ratio_{axis}_hi": r.hi})
@@ -245,11 +247,11 @@ def _row(k: int, per_rep: list[list[Judged]], injected, settings: AdjustmentConf
         row["table6_expected_found_rate"] = expected_found
         row["table6_false_rate"] = total["n_false_rejections"] / max(good, 1)
     if len(per_rep) > 1:
-        row.update(_comparator_columns(k, per_rep[1:], sigma_c_um))
+        row.update(_comparator_columns(k, per_rep[1:], sigma_c_um, settings.alpha))
     return row
 
 
-def _comparator_columns(k: int, reps: list[list[Judged]], sigma_c_um: float) -> dict:
+def _comparator_columns(k: int, reps: list[list[Judged]], sigma_c_um: float, alpha: float) -> dict:
     """Over the comparator repetitions: the chi-square test's acceptance rate with its Clopper-Pearson interval,
     the mean variance ratio, and the check points' pooled RMSE / S per axis with the interval its repetitions'
     own scatter gives (t on the mean of RMSE^2 / S^2, which is 1 when eq. 17's S is right: the repetitions are
@@ -260,12 +262,16 @@ def _comparator_columns(k: int, reps: list[list[Judged]], sigma_c_um: float) -> 
         return {"comparator_repetitions": 0, "comparator_sigma_um": sigma_c_um}
     accepted = sum(j.accepted for j in js)
     lo, hi = _binomial_interval(accepted, n)
+    accepted_derived = sum(j.accepted_derived(alpha) for j in js)
+    lo_d, hi_d = _binomial_interval(accepted_derived, n)
     out: dict[str, object] = {"comparator_repetitions": n, "comparator_sigma_um": sigma_c_um,
                               "comparator_accept_rate": accepted / n, "comparator_accept_lo": lo,
                               "comparator_accept_hi": hi,
                               "comparator_variance_ratio": float(np.mean([j.sigma0_sq_um2 / j.sigma0_sq_um2_prior
                                                                           for j in js])),
-                              "comparator_n_rejected_mean": float(np.mean([j.n_rejected for j in js]))}  # fmt: skip
+                              "comparator_n_rejected_mean": float(np.mean([j.n_rejected for j in js])),
+                              "comparator_accept_derived_rate": accepted_derived / n,
+                              "comparator_accept_derived_lo": lo_d, "comparator_accept_derived_hi": hi_d}  # fmt: skip
     t = stats.t.ppf(0.975, n - 1) if n > 1 else float("nan")
     for axis, cols in (("U", [0]), ("V", [1]), ("W", [2]), ("P", [0, 1])):
         r2 = np.array([np.sum(j.check_errors_mm[:, cols] ** 2) / np.sum(j.check_var_mm2[:, cols]) for j in js])

@@ -23,7 +23,12 @@ from ..adjustment.gross_errors import w_critical_value, w_statistics
 from ..adjustment.independent_models import ControlPoints, ModelAdjustment, adjust_models
 from ..adjustment.joint_covariance import bundle_points_joint_cov_m2, model_points_joint_cov_m2
 from ..adjustment.observations import Control, film_observations
-from ..adjustment.statistical_tests import AdjustmentResiduals, chi2_variance_test, normality_chi2_test
+from ..adjustment.statistical_tests import (
+    AdjustmentResiduals,
+    chi2_two_sided_p,
+    chi2_variance_test,
+    normality_chi2_test,
+)
 from ..camera.frames import cam_from_object, rotation_deg_from
 from ..camera.model import CameraModel
 from ..config_adjustment import AdjustmentConfig
@@ -111,6 +116,10 @@ class Judged:
     check_cov_mm2: np.ndarray  # (3n, 3n) the check points' joint a-priori covariance, U, V, W point-major
     sigma0_sq_after_um2: float = float("nan")  # after the rejection, on the observations kept
     dof_after: int = 0
+    # the global test with the derived observations' own count of values, dof - sum_j (N_j - 5): a model's 4 N_j
+    # derived coordinates are its measured ones projected onto its coplanarity, 3 N_j + 5 values (the bundle: dof)
+    dof_derived: int = 0
+    chi2_derived_p: float = float("nan")
     error: str = ""  # why this adjustment could not be made (its other fields are then empty)
 
     @classmethod
@@ -123,6 +132,9 @@ class Judged:
     @property
     def accepted(self) -> bool:
         return self.chi2_lo_um2 < self.sigma0_sq_um2_prior < self.chi2_hi_um2
+
+    def accepted_derived(self, alpha: float) -> bool:
+        return self.chi2_derived_p >= alpha
 
     def table11(self, level: float = 0.95) -> dict:
         """Table 11's RMSE / S per axis U, V, W and plan P at the check points (check_point_precision.py)."""
@@ -234,9 +246,11 @@ def adjust_models_judged(models, control: ControlPoints, approach: str, weightin
     judged = _judge(approach, res.weighting.name, first.sigma0_sq_hat_um2, sigma0_um**2, first.dof, n, (),
                     res.iterations, check_ids, res.points_m[at], model_points_joint_cov_m2(res, at), truth_m, z,
                     first.quadratic_form, alpha)  # fmt: skip
-    return replace(
-        judged, n_rejected=int((~keep).sum()), sigma0_sq_after_um2=res.sigma0_sq_hat_um2, dof_after=res.dof
-    ), res
+    dof_derived = first.dof - sum(len(m.ids) - 5 for m in models)
+    statistic = first.quadratic_form / sigma0_um**2  # chi2 at the a-priori sigma0 when the counting is right
+    p_derived = float(chi2_two_sided_p(statistic, dof_derived)) if dof_derived >= 1 else float("nan")
+    return replace(judged, n_rejected=int((~keep).sum()), sigma0_sq_after_um2=res.sigma0_sq_hat_um2,
+                   dof_after=res.dof, dof_derived=int(dof_derived), chi2_derived_p=p_derived), res  # fmt: skip
 
 
 def bundle_start(result: ModelAdjustment, n_photos: int, point_ids: np.ndarray):
@@ -306,7 +320,8 @@ def adjust_bundle_judged(problem: BundleProblem, sigma0_um: float, check_ids: np
     judged = _judge(BUNDLE, "observed", s0_sq, sigma0_um**2, first.dof, n, tuple(rejected), b.iterations, check_ids,
                     b.points_m[at], bundle_points_joint_cov_m2(b, at), truth_m, w_statistics(first, sigma0_um),
                     s0_sq * first.dof / sigma0_um**2, alpha)  # fmt: skip
-    return replace(judged, sigma0_sq_after_um2=final.sigma0_sq_hat_um2, dof_after=final.dof), b
+    return replace(judged, sigma0_sq_after_um2=final.sigma0_sq_hat_um2, dof_after=final.dof, dof_derived=first.dof,
+                   chi2_derived_p=judged.chi2_p), b  # fmt: skip
 
 
 def adjust_realisation(meas: Measurements, cameras: Sequence[CameraModel], pairs, control_ids: np.ndarray,

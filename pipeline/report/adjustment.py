@@ -29,6 +29,13 @@ def _p(v: float) -> str:
     return "–" if not math.isfinite(v) else ("< 0.0001" if v < 1e-4 else significant(v, 2))
 
 
+def _rate(row: dict, key: str) -> str:
+    """A comparator acceptance rate with its Clopper-Pearson interval, "–" without repetitions."""
+    if row.get(f"{key}_rate", "") == "":
+        return "–"
+    return f"{_f(row, key + '_rate'):.0%} ({_f(row, key + '_lo'):.0%}–{_f(row, key + '_hi'):.0%})"
+
+
 def _inside(v: float, lo: float, hi: float) -> bool:
     return lo < v < hi
 
@@ -103,21 +110,21 @@ def _case_section(name: str, rows: list[dict], summary: dict) -> list[str]:
            "that accepted = 1 inside, its p and its power against σ1² = "
            f"{summary.get('power_variance_ratio', 1.5):g} σ0²; rejected: by the 4 σ̂0 rule (models) or data "
            "snooping (bundle); comparator: the share of repetitions whose test accepts, with its 95 % interval, and "
-           "the mean σ̂0² / σ0²):", "",
+           "the mean σ̂0² / σ0²; derived df: the same test with df − Σ (N_j − 5), the values a model's derived "
+           "coordinates carry, exact at unit weight (case 7) when each model is measured on its own):", "",
            "| approach | weighting | σ̂0² | σ̂0² / σ0² | df | interval / σ0² | p | accepted | rejected | power | "
-           "comparator accepted | σ̂0² / σ0² |", "|---|---|---|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
+           "comparator accepted | σ̂0² / σ0² | derived df | comparator accepted, derived df |",
+           "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
     for r in rows:
         acc = "yes" if _f(r, "chi2_accepted") == 1 else "**no**"
-        comp = "–"
-        if r.get("comparator_accept_rate", "") != "":
-            comp = (f"{_f(r, 'comparator_accept_rate'):.0%} ({_f(r, 'comparator_accept_lo'):.0%}–"
-                    f"{_f(r, 'comparator_accept_hi'):.0%})")  # fmt: skip
+        comp = _rate(r, "comparator_accept")
         prior = _f(r, "sigma0_sq_prior_um2")
         out.append(f"| {r['approach']} | {r['weighting']} | {_g(_f(r, 'sigma0_sq_um2'))} | "
                    f"{_g(_f(r, 'sigma0_sq_um2') / prior, 3)} | {int(_f(r, 'dof'))} | "
                    f"{_g(_f(r, 'chi2_lo_um2') / prior, 3)}–{_g(_f(r, 'chi2_hi_um2') / prior, 3)} | "
                    f"{_p(_f(r, 'chi2_p'))} | {acc} | {int(_f(r, 'n_rejected'))} | {_g(_f(r, 'chi2_power'), 2)} | "
-                   f"{comp} | {_g(_f(r, 'comparator_variance_ratio'), 3)} |")  # fmt: skip
+                   f"{comp} | {_g(_f(r, 'comparator_variance_ratio'), 3)} | {int(_f(r, 'dof_derived'))} | "
+                   f"{_rate(r, 'comparator_accept_derived')} |")  # fmt: skip
     out += ["", "Table 11 (image mode): eq. 17's S over the check points, their RMSE against truth, and RMSE / S "
             "with its 95 % interval; comparator: √(mean RMSE² / S²) over the repetitions, interval from their "
             "scatter; Δ / σ: the difference from the bundle's check points in the bundle's σ, RMS and largest "
