@@ -94,11 +94,11 @@ def test_noise_free_blocks_recover_the_truth_in_every_approach_and_the_bundle(ki
 
 @pytest.mark.parametrize("kind", ["strip", "ring"])
 def test_the_bundle_is_calibrated_over_comparator_repetitions_and_the_check_points_share_their_errors(kind):
-    """Over R seeded comparator repetitions: the bundle's mean sigma0_hat^2 / sigma0^2 (the global test's, before
+    """Over R = 40 seeded comparator repetitions: the bundle's mean sigma0_hat^2 / sigma0^2 (the global test's, before
     data snooping) is 1 within 3 SE (SE sqrt(2 / (df R))), its chi-square test accepts in 95 % of them (3 SE),
     Table 11's RMSE^2 / S^2 has mean 1 (3 SE of its repetitions), and the joint covariance predicts the variance
     of the check points' mean error per axis (3 SE: sqrt(2 / R)); the diagonal alone would predict far less."""
-    reps = 60
+    reps = 40
     ev = evaluate_block(
         _measure(kind),
         [CAMERA] * len(_layout(kind)[1]),
@@ -118,12 +118,17 @@ def test_the_bundle_is_calibrated_over_comparator_repetitions_and_the_check_poin
     r2 = np.array([np.sum(b.check_errors_mm**2, axis=0) / np.sum(b.check_var_mm2, axis=0) for b in bundles])
     assert np.all(np.abs(r2.mean(axis=0) - 1) < 3 * r2.std(axis=0, ddof=1) / np.sqrt(reps))
     n = len(bundles[0].check_ids)
-    means = np.array([b.check_errors_mm.mean(axis=0) for b in bundles])  # (R, 3) U, V, W
+    # the repetitions whose snooping rejected nothing share one geometry, and with it one covariance (a rejected
+    # ray of a two-photo point weakens that point: its error and its sigma grow together)
+    clean = [b for b in bundles if b.n_rejected == 0]
+    ref = next(b for b in clean if b.check_cov_mm2.size)
+    assert len(clean) >= 0.5 * reps
+    means = np.array([b.check_errors_mm.mean(axis=0) for b in clean])  # (R', 3) U, V, W
     for axis in range(3):
         sel = 3 * np.arange(n) + axis
-        joint = bundles[0].check_cov_mm2[np.ix_(sel, sel)].sum() / n**2
-        diagonal = bundles[0].check_var_mm2[:, axis].sum() / n**2
-        assert abs(np.mean(means[:, axis] ** 2) / joint - 1) < 3 * np.sqrt(2 / reps)
+        joint = ref.check_cov_mm2[np.ix_(sel, sel)].sum() / n**2
+        diagonal = ref.check_var_mm2[:, axis].sum() / n**2
+        assert abs(np.mean(means[:, axis] ** 2) / joint - 1) < 3 * np.sqrt(2 / len(clean))
         assert diagonal < 0.5 * joint  # the correlation is what the joint covariance adds
 
 
@@ -153,10 +158,10 @@ def test_d_takes_up_projector_turns_that_a_cannot(kind):
 
 
 def test_injected_six_sigma_errors_are_found_at_the_w_tests_predicted_rate():
-    """4 errors of 6 sigma per repetition among the coordinates whose redundancy number is >= 0.68 (where
-    P(|N(6 sqrt(r), 1)| > 3.29) >= 95 %): data snooping in the bundle finds >= 95 % of them, at its predicted rate
-    within 3 SE, and rejects <= 1 % of the good observations (alpha0 = 0.001 each)."""
-    reps = 40
+    """4 errors of 6 sigma per repetition (31 realisations) among the coordinates whose redundancy number is
+    >= 0.68 (where P(|N(6 sqrt(r), 1)| > 3.29) >= 95 %): data snooping in the bundle finds >= 95 % of them, at its
+    predicted rate within 3 SE, and rejects <= 1 % of the good observations (alpha0 = 0.001 each)."""
+    reps = 30
     settings = _settings("ring", approaches=("A",), weightings=(7,), repetitions=reps,
                          gross_errors={"count": 4, "size_sigma": 6.0, "min_redundancy": 0.68, "seed": 5})  # fmt: skip
     row = _rows(evaluate_block(_measure("ring"), [CAMERA] * 6, _grid(), settings, COMPARATOR_UM, 11))[

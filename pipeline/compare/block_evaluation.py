@@ -40,7 +40,7 @@ class BlockEvaluation:
     check_ids: np.ndarray
     pairs: list[tuple[int, int]]
     realisations: list[list[Judged]]  # every repetition's judged adjustments (image mode first); the check points'
-    # joint covariance is kept for image mode and the first comparator repetition only
+    # joint covariance is kept for image mode and the comparator repetitions up to the first without rejections
 
 
 def model_pairs(settings: AdjustmentConfig, n_photos: int) -> list[tuple[int, int]]:
@@ -136,6 +136,7 @@ def evaluate_block(meas: Measurements, cameras: Sequence[CameraModel], truth_m: 
     total = 1 + settings.repetitions
     per_rep: list[list[Judged]] = []
     injected: list[np.ndarray] = []
+    clean_kept = False
     for rep in range(total):
         independent = pairs if settings.model_measurements == "independent" else None
         real = _realisation(meas, rep, comparator_sigma_um * 1e-3, seed, independent)
@@ -143,8 +144,11 @@ def evaluate_block(meas: Measurements, cameras: Sequence[CameraModel], truth_m: 
         judged, _ = adjust_realisation(real, cameras, pairs, ctrl, _control_given_m(truth_m, ctrl, settings, rep),
                                        settings, _sigma0_um(real), truth_m,
                                        np.random.default_rng(_seed(seed, rep, 1)), diagnostics=rep == 0)  # fmt: skip
-        if rep >= 2:  # only image mode's Table 11 needs the joint covariance; (3n)^2 per adjustment adds up
+        # the joint covariance is (3n)^2 per adjustment: kept for image mode's Table 11 and for the comparator
+        # repetitions up to the first whose bundle rejected nothing (their common geometry), dropped after
+        if rep >= 1 and clean_kept:
             judged = [replace(j, check_cov_mm2=np.zeros((0, 0))) for j in judged]
+        clean_kept = clean_kept or (rep >= 1 and all(j.n_rejected == 0 for j in judged if j.approach == BUNDLE))
         per_rep.append(judged)
         injected.append(inj)
         if progress is not None:
