@@ -24,16 +24,10 @@ import argparse
 import time
 from pathlib import Path
 
-from threadpoolctl import threadpool_limits
-
 from pipeline import runfolder
-from pipeline.camera.exposure import case_exposures
-from pipeline.compare.block_evaluation import evaluate_block
 from pipeline.config import load_config
 from pipeline.errors import PipelineError
-from pipeline.imaging.render.cache import exposure_name
 from pipeline.stages import adjust, run
-from pipeline.stages.observations import read_table
 from pipeline.testfield.grid import build_test_object
 
 
@@ -83,14 +77,9 @@ def more_repetitions(config, out: Path, name: str, repetitions: int, approaches,
     changes.update({"approaches": tuple(approaches)} if approaches else {})
     changes.update({"weightings": tuple(weightings)} if weightings else {})
     settings = case.adjustment.model_copy(update=changes)
-    folder = out / runfolder.CASES_DIR / name
-    tables = [read_table(folder / exposure_name(k) / runfolder.DETECTIONS_CSV) for k in range(len(case.stations))]
-    meas = adjust.measurements(tables, name)
-    cameras = [e.camera for e in case_exposures(config, case)]
     t0 = time.perf_counter()
-    with threadpool_limits(limits=1, user_api="blas"):
-        ev = evaluate_block(meas, cameras, build_test_object(config.test_object).points_m, settings,
-                            config.compare.comparator_sigma_um, 2026)  # fmt: skip
+    obj = build_test_object(config.test_object)
+    _, ev = adjust.evaluate_case(config, ci, out / runfolder.CASES_DIR / name, obj, settings, 2026)
     print(f"case {name}: {repetitions} comparator repetitions in {time.perf_counter() - t0:.0f} s")
     for r in ev.rows:
         if r.get("error"):

@@ -19,7 +19,7 @@ from ..adjustment.statistical_tests import chi2_power_variance_ratio, nested_f_t
 from ..camera.model import CameraModel
 from ..config_adjustment import AdjustmentConfig
 from ..testfield.control import check_control_measured, control_ids, control_noise_m
-from .block_realisation import BUNDLE, Judged, Measurements, adjust_realisation, block_points
+from .block_realisation import BUNDLE, Judged, Measurements, adjust_realisation, block_points, shared_targets
 
 # Nested approaches: each of these contains A (C: zero shifts; D and F: equal half rotations), so the F test of A
 # inside it is exact (statistical_tests.nested_f_test). E is A by its conditions.
@@ -67,8 +67,7 @@ def _realisation(meas: Measurements, rep: int, sigma_c_mm: float, seed: int, pai
     if pairs is not None:
         rows, model = [], []
         for j, (a, b) in enumerate(pairs):
-            shared = np.intersect1d(meas.target[meas.photo == a], meas.target[meas.photo == b])
-            at = np.flatnonzero(np.isin(meas.photo, (a, b)) & np.isin(meas.target, shared))
+            at = np.flatnonzero(np.isin(meas.photo, (a, b)) & np.isin(meas.target, shared_targets(meas, a, b)))
             rows.append(at)
             model.append(np.full(len(at), j))
         meas = meas.subset(np.concatenate(rows))
@@ -137,8 +136,8 @@ def evaluate_block(meas: Measurements, cameras: Sequence[CameraModel], truth_m: 
     per_rep: list[list[Judged]] = []
     injected: list[np.ndarray] = []
     clean_kept = False
+    independent = pairs if settings.model_measurements == "independent" else None
     for rep in range(total):
-        independent = pairs if settings.model_measurements == "independent" else None
         real = _realisation(meas, rep, comparator_sigma_um * 1e-3, seed, independent)
         real, inj = _with_gross_errors(real, settings, rep, candidates)
         judged, _ = adjust_realisation(real, cameras, pairs, ctrl, _control_given_m(truth_m, ctrl, settings, rep),
@@ -185,15 +184,12 @@ def _point_rows(judged: list[Judged], truth_m: np.ndarray) -> list[dict]:
     return rows
 
 
-def _uvw_row(prefix: str, j: Judged) -> dict:
-    row = {}
+def _uvw_row(j: Judged) -> dict:
+    """Eq. 17's S and the check points' RMSE per axis."""
     eq17 = j.eq17()
-    row.update({f"{prefix}S_U_mm": eq17.S_U_mm, f"{prefix}S_V_mm": eq17.S_V_mm, f"{prefix}S_W_mm": eq17.S_W_mm,
-                f"{prefix}S_P_mm": eq17.S_P_mm})  # fmt: skip
     rmse = np.sqrt(np.mean(j.check_errors_mm**2, axis=0))  # U, V, W = X, Z, Y
-    row.update({f"{prefix}check_rmse_X_mm": rmse[0], f"{prefix}check_rmse_Y_mm": rmse[2],
-                f"{prefix}check_rmse_Z_mm": rmse[1]})  # fmt: skip
-    return row
+    return {"S_U_mm": eq17.S_U_mm, "S_V_mm": eq17.S_V_mm, "S_W_mm": eq17.S_W_mm, "S_P_mm": eq17.S_P_mm,
+            "check_rmse_X_mm": rmse[0], "check_rmse_Y_mm": rmse[2], "check_rmse_Z_mm": rmse[1]}  # fmt: skip
 
 
 def _vs_bundle(j: Judged, bundle: Judged | None) -> tuple[float, float]:
@@ -230,7 +226,7 @@ def _row(k: int, per_rep: list[list[Judged]], injected, settings: AdjustmentConf
                               "dof_after_rejection": j.dof_after, "dof_derived": j.dof_derived,
                               "chi2_derived_p": j.chi2_derived_p,
                               "chi2_derived_accepted": int(j.accepted_derived(settings.alpha))}  # fmt: skip
-    row.update(_uvw_row("", j))
+    row.update(_uvw_row(j))
     for axis, r in j.table11().items():
         row.update({f"check_ratio_{axis}": r.ratio, f"check_ratio_{axis}_lo": r.lo, f"check_ratio_{axis}_hi": r.hi})
     row.update({"n_check": len(j.check_ids), "iterations": j.iterations, "normality_p": j.normality_p})
@@ -304,5 +300,5 @@ def _repetition_row(rep: int, j: Judged) -> dict:
                               "sigma0_sq_prior_um2": j.sigma0_sq_um2_prior, "dof": j.dof, "chi2_p": j.chi2_p,
                               "chi2_accepted": int(j.accepted), "n_rejected": j.n_rejected,
                               "iterations": j.iterations}  # fmt: skip
-    row.update(_uvw_row("", j))
+    row.update(_uvw_row(j))
     return row

@@ -145,9 +145,14 @@ class Judged:
         return eq17_standard_errors_mm(self.check_var_mm2)
 
 
+def shared_targets(meas: Measurements, a: int, b: int) -> np.ndarray:
+    """(N,) sorted target ids measured on both photos a and b: the points of model (a, b)."""
+    return np.intersect1d(meas.target[meas.photo == a], meas.target[meas.photo == b])
+
+
 def block_points(meas: Measurements, pairs: Sequence[tuple[int, int]]) -> np.ndarray:
     """(P,) sorted target ids measured on both photos of at least one model: the points every adjustment has."""
-    ids = [np.intersect1d(meas.target[meas.photo == a], meas.target[meas.photo == b]) for a, b in pairs]
+    ids = [shared_targets(meas, a, b) for a, b in pairs]
     return np.unique(np.concatenate(ids)) if ids else np.zeros(0, dtype=int)
 
 
@@ -233,12 +238,10 @@ def adjust_models_judged(models, control: ControlPoints, approach: str, weightin
     residual beyond k sigma0_hat dropped and the adjustment repeated, until none is left or 10 % are gone).
     diagnostics: also Baarda's w of the final adjustment for the normality test (a dense inverse: image mode)."""
     n = 2 * sum(2 * len(m.ids) for m in models) + (0 if control.sigma_m is None else control.sigma_m.size)
-    calls = []
 
-    def adjust(keep: np.ndarray) -> ModelAdjustment:
-        calls.append(keep)
+    def adjust(keep: np.ndarray) -> ModelAdjustment:  # the residual cofactors only on every observation
         return adjust_models(models, control, approach, weighting, sigma0_um=sigma0_um, keep=keep.copy(),
-                             diagnostics=diagnostics and len(calls) == 1)  # fmt: skip
+                             diagnostics=diagnostics and bool(keep.all()))  # fmt: skip
 
     first, res, keep, _ = reject_one_at_a_time(adjust, n, _standardized, k)
     z = w_statistics(first.test_residuals(), sigma0_um) if diagnostics else np.full(1, np.nan)

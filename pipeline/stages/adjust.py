@@ -18,9 +18,10 @@ from threadpoolctl import threadpool_limits
 
 from .. import runfolder
 from ..camera.exposure import case_exposures
-from ..compare.block_evaluation import evaluate_block
+from ..compare.block_evaluation import BlockEvaluation, evaluate_block
 from ..compare.block_realisation import Measurements
 from ..config import Config
+from ..config_adjustment import AdjustmentConfig
 from ..errors import PipelineError
 from ..imaging.render import cache
 from .keyed_stage import current, run_alone
@@ -74,6 +75,25 @@ def measurements(tables: list[dict[str, np.ndarray]], where: str) -> Measurement
     return Measurements(photo.astype(int), target.astype(int), film, cov)
 
 
+def evaluate_case(config: Config, ci: int, folder: Path, obj, settings: AdjustmentConfig, seed: int,
+                  progress=None) -> tuple[Measurements, BlockEvaluation]:  # fmt: skip
+    """Case ci's photos' detections.csv (under its folder) through every adjustment of `settings`, with the comparator
+    draws seeded by `seed`. Returns the measurements and the evaluation."""
+    case = config.cases[ci]
+    where = f"case {case.name}"
+    meas = measurements([read_table(t) for t in _tables(config, ci, folder)], where)
+    cameras = [e.camera for e in case_exposures(config, case)]
+    try:
+        # one BLAS thread: a multi-threaded matrix product sums in an order that depends on the thread count (the
+        # last digits of adjustment.csv differed between a run's worker and a process with two threads)
+        with threadpool_limits(limits=1, user_api="blas"):
+            ev = evaluate_block(meas, cameras, obj.points_m, settings, config.compare.comparator_sigma_um, seed,
+                                progress)  # fmt: skip
+    except PipelineError as exc:
+        raise type(exc)(f"{where}: {exc}") from exc
+    return meas, ev
+
+
 def read_adjusted(folder: Path) -> AdjustedCase:
     return AdjustedCase(runfolder.read_csv(folder / runfolder.ADJUSTMENT_CSV),
                         runfolder.read_csv(folder / runfolder.ADJUSTMENT_POINTS_CSV),
@@ -99,23 +119,13 @@ def adjust_case(config: Config, ci: int, folder: Path, obj, overwrite: bool = Fa
              folder / runfolder.ADJUSTMENT_POINTS_CSV, folder / runfolder.ADJUSTMENT_JSON)  # fmt: skip
     if current(folder, "adjust", key, files, overwrite):
         return read_adjusted(folder), {"key": key, "reused": True}
-    where = f"case {case.name}"
-    meas = measurements([read_table(t) for t in tables], where)
-    cameras = [e.camera for e in case_exposures(config, case)]
     seed = int(np.random.SeedSequence(config.compare.seed, spawn_key=(ci, 2)).generate_state(1)[0])
-    try:
-        # one BLAS thread: a multi-threaded matrix product sums in an order that depends on the thread count (the
-        # last digits of adjustment.csv differed between a run's worker and a process with two threads)
-        with threadpool_limits(limits=1, user_api="blas"):
-            ev = evaluate_block(meas, cameras, obj.points_m, case.adjustment, config.compare.comparator_sigma_um,
-                                seed, progress)  # fmt: skip
-    except PipelineError as exc:
-        raise type(exc)(f"{where}: {exc}") from exc
+    meas, ev = evaluate_case(config, ci, folder, obj, case.adjustment, seed, progress)
     summary = {
         "case": case.name,
-        "n_photos": len(cameras),
+        "n_photos": len(case.stations),
         "models": [list(p) for p in ev.pairs],
-        "n_detected_per_photo": [int(np.sum(meas.photo == k)) for k in range(len(cameras))],
+        "n_detected_per_photo": [int(np.sum(meas.photo == k)) for k in range(len(case.stations))],
         "control_ids": ev.control_ids.tolist(),
         "check_ids": ev.check_ids.tolist(),
         "repetitions": case.adjustment.repetitions,
