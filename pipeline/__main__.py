@@ -60,6 +60,17 @@ def _parser() -> argparse.ArgumentParser:
     a.add_argument("--overwrite", action="store_true", help="adjust again even when the files are current")
     a.add_argument("--quiet", action="store_true", help="no progress bars")
 
+    ph = sub.add_parser("photos", help="calibrate and orient photographs of a test field, with check points")
+    ph.add_argument("config", help="YAML photos config, e.g. configs/real_charuco.yaml")
+    ph.add_argument("--out", default=None, help="run folder (default: a new folder under outputs/)")
+    ph.add_argument("--overwrite", action="store_true", help="replace a run already in --out")
+    ph.add_argument("--quiet", action="store_true", help="no progress bar")
+    tg = sub.add_parser("targets", help="print the test object's target plates at true size (PDF)")
+    tg.add_argument("config", help="YAML config whose test_object gives the plates, e.g. configs/quick.yaml")
+    tg.add_argument("--out", required=True, help="the PDF to write, e.g. sheet.pdf")
+    tg.add_argument("--paper", default="A4", help="A4 (default), A3 or letter")
+    tg.add_argument("--ids", default=None, help="target ids to print, e.g. 0-11,15 (default: all)")
+
     rn = sub.add_parser("run", help="predict, render, detect, triangulate, compare and report every case")
     rn.add_argument("config", help="YAML config, e.g. configs/quick.yaml")
     rn.add_argument("--out", default=None, help="run folder (default: a new folder under outputs/); an existing "
@@ -94,7 +105,23 @@ def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     # each stage is imported when asked for: `predict` should not pay for Mitsuba, OpenCV and matplotlib
     try:
+        if args.stage == "photos":  # its own config: photos, cameras and a test field, not the project's cases
+            from .stages import photos
+
+            run_dir = photos.main(args.config, _run_dir(args.out, "photos", args.config), args.overwrite,
+                                  show_progress=not args.quiet)  # fmt: skip
+            print(f"wrote {run_dir}/camera.yaml, orientations.csv, points.csv, check_points.csv, summary.json, "
+                  "report.md and report.html")  # fmt: skip
+            return 0
         config = load_config(args.config)
+        if args.stage == "targets":
+            from .stages import targets
+            from .testfield.sheet import parse_ids
+
+            ids = None if args.ids is None else parse_ids(args.ids)
+            path = targets.main(config, Path(args.out), ids=ids, paper=args.paper)
+            print(f"wrote {path}: print it at 100 % (actual size) and check the 100 mm scale bar")
+            return 0
         quiet = {"show_progress": not args.quiet}
         if args.stage == "predict":
             from .stages import predict

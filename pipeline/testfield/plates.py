@@ -85,19 +85,8 @@ class PlateLayout:
 
 def plate_layout(spec: TestObjectConfig, description: dict | None = None) -> PlateLayout:
     """The plate of `spec.target_diameter_m`, checked to fit the target grid (plates must not overlap)."""
-    plate = (description or scene_description())["plate"]
     d = spec.target_diameter_m
-    layout = PlateLayout(
-        disc_radius_m=d / 2,
-        marker_dictionary=str(plate["marker_dictionary"]),
-        marker_modules=int(plate["marker_modules"]),
-        quiet_zone_modules=int(plate["quiet_zone_modules"]),
-        module_m=float(plate["module"]) * d,
-        marker_centre_m=np.asarray(plate["marker_centre"], dtype=float) * d,
-        plate_min_m=np.asarray(plate["plate_min"], dtype=float) * d,
-        plate_max_m=np.asarray(plate["plate_max"], dtype=float) * d,
-        backing_offset_m=float(plate["backing_offset"]) * d,
-    )
+    layout = plate_of_diameter(d, description)
     size = layout.plate_max_m - layout.plate_min_m
     steps = (spec.x_m.step, spec.z_m.step)
     for axis, extent, step, n in zip("XZ", size, steps, (len(spec.x_m.values()), len(spec.z_m.values()))):
@@ -108,6 +97,22 @@ def plate_layout(spec: TestObjectConfig, description: dict | None = None) -> Pla
                 f"{d * step / extent * 0.95:.3g} m or a coarser grid"
             )
     return layout
+
+
+def plate_of_diameter(d: float, description: dict | None = None) -> PlateLayout:
+    """The plate design of scenes/three_plane.yaml for a disc of diameter d (m), whatever field it sits in."""
+    plate = (description or scene_description())["plate"]
+    return PlateLayout(
+        disc_radius_m=d / 2,
+        marker_dictionary=str(plate["marker_dictionary"]),
+        marker_modules=int(plate["marker_modules"]),
+        quiet_zone_modules=int(plate["quiet_zone_modules"]),
+        module_m=float(plate["module"]) * d,
+        marker_centre_m=np.asarray(plate["marker_centre"], dtype=float) * d,
+        plate_min_m=np.asarray(plate["plate_min"], dtype=float) * d,
+        plate_max_m=np.asarray(plate["plate_max"], dtype=float) * d,
+        backing_offset_m=float(plate["backing_offset"]) * d,
+    )
 
 
 def _aruco_dictionary(name: str):

@@ -1,0 +1,281 @@
+"""`python -m pipeline photos CONFIG --out RUN`: photographs of a test field through calibration, orientation and
+the check points. Thin: reads the config, the images and the side files, calls detection (calibration/measure.py)
+and the adjustment (calibration/), writes the run folder:
+
+  config.photos.yaml  versions.json  detections.csv  camera.yaml [camera_<name>.yaml, rig_<name>.yaml]
+  orientations.csv  points.csv  check_points.csv  residuals.csv  summary.json  report.md  report.html  figures/
+
+The detections are written before the adjustment, so a network that cannot be adjusted still leaves what was
+measured; every file is written atomically.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
+
+import cv2
+import numpy as np
+import yaml
+
+from .. import runfolder
+from ..adjustment.self_calibration import intrinsics_from_opencv, opencv_intrinsics
+from ..calibration.calibrate import Calibration, calibrate, free_mask
+from ..calibration.field import PhotoPoints, TestField, board_field, parse_points_csv, spread_subset
+from ..calibration.measure import board_field_points, measure_board, measure_plates
+from ..calibration.start import camera_start, network_start
+from ..calibration.tables import Names, check_rows, orientation_rows, point_rows, residual_rows, summary
+from ..camera.model import CameraModel
+from ..camera.opencv_file import camera_yaml_text, read_camera_file
+from ..config_photos import PhotosConfig, load_photos_config, photo_paths, side_file
+from ..detect.images import load_image
+from ..errors import AdjustmentError, ConfigError
+from ..report.photos import overlay_image, photos_report
+from ..testfield.plates import plate_of_diameter
+
+SUMMARY_JSON = "summary.json"
+DETECTIONS_CSV = "detections.csv"
+CONFIG_COPY = "config.photos.yaml"
+# Fewer check points than this leave their ratio's interval too wide to tell anything (nu ~ 3 n / 3 per axis).
+MIN_CHECK_POINTS = 6
+MIN_PLANAR_PHOTOS = 3  # c, the principal point and the distortion are not separable from fewer views of a plane
+
+
+def _field(config: PhotosConfig, base: Path) -> TestField:
+    tf = config.test_field
+    if tf.board is not None:
+        field = board_field(*board_field_points(tf.board))
+    else:
+        path = side_file(base, tf.points_csv, "test_field.points_csv")
+        field = parse_points_csv(path.read_text(encoding="utf-8", errors="strict"), str(path))
+    if field.check.any():
+        return field
+    if config.check_points.ids is not None:
+        pos = field.index_of(config.check_points.ids)
+        if np.any(pos < 0):
+            bad = [i for i, p in zip(config.check_points.ids, pos) if p < 0]
+            raise ConfigError(f"check_points.ids: expected ids of the field, found {bad}; fix: use the field's ids")
+        check = np.zeros(len(field.ids), dtype=bool)
+        check[pos] = True
+    else:
+        check = np.zeros(len(field.ids), dtype=bool)
+        share = config.check_points.share
+        count = 0 if share == 0 else max(round(share * len(field.ids)), min(MIN_CHECK_POINTS, len(field.ids) // 4))
+        check[spread_subset(field.world_m, count)] = True
+    return dataclasses.replace(field, check=check)
+
+
+def _start_camera(name: str, spec, base: Path, size: tuple[int, int]) -> tuple[np.ndarray | None, float | None]:
+    """(INTRINSICS start (9,) or None to take them from the images, pixel pitch in mm or None)."""
+    pitch = None if spec.pixel_pitch_um is None else spec.pixel_pitch_um * 1e-3
+    if spec.block is not None:
+        model = CameraModel.of(spec.block)
+        if (model.width_px, model.height_px) != size:
+            raise ConfigError(
+                f"camera {name}: expected the block's image size to be the photos' {size[0]} x {size[1]} px, found "
+                f"{model.width_px} x {model.height_px}; fix: check format_mm and pixel_pitch_um"
+            )
+        k, dist = model.to_opencv()
+        return intrinsics_from_opencv(k, dist), pitch or model.pixel_pitch_mm
+    if spec.file is not None:
+        path = side_file(base, spec.file, f"camera {name}: file")
+        k, dist, file_size = read_camera_file(path)
+        if file_size != size:
+            raise ConfigError(
+                f"camera {name}: expected {path.name} for {size[0]} x {size[1]} px photos, found it for "
+                f"{file_size[0]} x {file_size[1]}; fix: use the camera file of these photos"
+            )
+        if np.any(dist[5:] != 0):
+            raise ConfigError(
+                f"camera {name}: expected k1 k2 p1 p2 k3 only, found {dist.size} distortion coefficients with "
+                "nonzero terms beyond k3; fix: calibrate with the 5-coefficient model (or calibrate: true)"
+            )
+        return intrinsics_from_opencv(k, dist), pitch
+    return None, pitch
+
+
+def _measure(config, base, entries, field, show_progress: bool):
+    """Every photo's points (PhotoPoints with camera/station still names), image sizes, and overlay images."""
+    tf = config.test_field
+    layout = None if tf.plates is None else plate_of_diameter(tf.plates.target_diameter_m)
+    out, sizes, overlays = [], {}, {}
+    with runfolder.progress_bar("photos measured", len(entries), show_progress) as advance:
+        for path, camera, station in entries:
+            image = load_image(path)
+            size = (image.shape[1], image.shape[0])
+            if sizes.setdefault(camera, size) != size:
+                raise ConfigError(
+                    f"{path.name}: expected {sizes[camera][0]} x {sizes[camera][1]} px like camera {camera}'s other "
+                    f"photos, found {size[0]} x {size[1]}; fix: give it its own camera"
+                )
+            if layout is None:
+                u8 = np.clip(np.rint(image * 255.0), 0, 255).astype(np.uint8)
+                m = measure_board(u8, tf.board, field)
+            else:
+                m = measure_plates(image, layout, field, None)
+            reason = m.reason
+            if not reason and len(m.positions) < config.min_points:
+                reason = f"{len(m.positions)} points found, fewer than min_points = {config.min_points}"
+            photo = PhotoPoints(path.name, camera, station, 0, m.positions, m.uv_px, reason)
+            out.append((photo, m.rejected_uv_px))
+            overlays[path.name] = overlay_image(image)
+            advance(path.name)
+    return out, sizes, overlays
+
+
+def _indexed(config: PhotosConfig, measured: list[PhotoPoints]) -> tuple[list[PhotoPoints], Names]:
+    """Cameras, stations and rig members as indices, over the used photos only."""
+    cameras = tuple(config.cameras)
+    used = [p for p in measured if not p.reason]
+    if config.rig is not None:
+        rig = config.rig.cameras
+        outside = [p.name for p in used if p.camera not in rig]
+        if outside:
+            raise ConfigError(f"rig: expected every photo from a rig camera {list(rig)}, found {outside[:3]}")
+        stations = tuple(dict.fromkeys(p.station for p in used))
+        seen = set()
+        for p in used:
+            key = (p.station, p.camera)
+            if key in seen:
+                raise ConfigError(
+                    f"rig: expected one photo per camera and station, found two of camera {p.camera} at station "
+                    f"{p.station!r} ({p.name}); fix: give the photos `station:` names, or name the files by station"
+                )
+            seen.add(key)
+        member = {c: k for k, c in enumerate(rig)}
+    else:
+        rig, stations, member = None, tuple(p.name for p in used), None
+    out = []
+    for i, p in enumerate(used):
+        s = stations.index(p.station) if rig is not None else i
+        k = member[p.camera] if member is not None else 0
+        out.append(dataclasses.replace(p, camera=cameras.index(p.camera), station=s, member=k))
+    return out, Names(cameras, stations, None if rig is None else tuple(rig))
+
+
+def main(config_path: str | Path, out: Path, overwrite: bool = False, *, show_progress: bool = True) -> Path:
+    """Run the photos command; returns the run folder. Refuses (ConfigError, AdjustmentError, DetectError) with
+    nothing written when the config, a photo or a side file is bad."""
+    config, base = load_photos_config(config_path)
+    return run(config, base, out, overwrite, show_progress=show_progress)
+
+
+@dataclasses.dataclass(frozen=True)
+class Measurements:
+    """What the photos gave: the field (check points chosen), every photo's points (cameras and stations still
+    names), the detector's refused candidates per photo, the image size per camera, the report's photo copies."""
+
+    field: TestField
+    measured: list[PhotoPoints]
+    refused: dict[str, np.ndarray]
+    sizes: dict[str, tuple[int, int]]
+    overlays: dict[str, tuple]
+
+
+@dataclasses.dataclass(frozen=True)
+class Adjusted:
+    """The calibration of the used photos, the skipped ones, the names behind the indices, and summary.json."""
+
+    cal: Calibration
+    photos: list[PhotoPoints]
+    skipped: list[PhotoPoints]
+    names: Names
+    summary: dict
+
+
+def measure(config: PhotosConfig, base: Path, *, show_progress: bool = True) -> Measurements:
+    """Read and measure every photo (the config's paths relative to `base`)."""
+    entries = photo_paths(config, base)
+    field = _field(config, base)
+    pairs, sizes, overlays = _measure(config, base, entries, field, show_progress)
+    return Measurements(field, [p for p, _ in pairs], {p.name: r for p, r in pairs}, sizes, overlays)
+
+
+def adjust(config: PhotosConfig, base: Path, m: Measurements) -> Adjusted:
+    """Start values and the self-calibrating bundle of the measured photos."""
+    field, sizes = m.field, m.sizes
+    photos, names = _indexed(config, m.measured)
+    skipped = [p for p in m.measured if p.reason]
+    if not photos:
+        raise AdjustmentError(
+            f"photos: expected the test field in at least one photo, found it in none ({skipped[0].reason}); fix: "
+            "check the test_field description (board type, squares, dictionary) against the photos"
+        )
+    intrinsics, free, pitches = [], [], {}
+    for c, name in enumerate(names.cameras):
+        spec = config.cameras[name]
+        mine = [p for p in photos if p.camera == c]
+        if not mine:
+            raise AdjustmentError(f"camera {name}: expected usable photos, found none; fix: check its photos")
+        if spec.calibrate and field.planar and len(mine) < MIN_PLANAR_PHOTOS:
+            raise AdjustmentError(
+                f"camera {name}: expected at least {MIN_PLANAR_PHOTOS} usable photos of the planar field to "
+                f"calibrate, found {len(mine)}; fix: add photos at other angles, or give the camera as a file"
+            )
+        theta, pitches[name] = _start_camera(name, spec, base, sizes[name])
+        intrinsics.append(camera_start(field, mine, sizes[name]) if theta is None else theta)
+        free.append(free_mask(spec.free) if spec.calibrate else np.zeros(9, dtype=bool))
+    intrinsics, free = np.array(intrinsics), np.array(free)
+    start = network_start(field, photos, intrinsics, len(names.stations), 1 if names.rig is None else len(names.rig))
+    cal = calibrate(field, photos, start, free, sigma_px=config.image_sigma_px, rejection_k=config.rejection_k,
+                    min_points=min(config.min_points, 4))  # fmt: skip
+    result = summary(cal, photos, skipped, names)
+    for name, px in pitches.items():
+        if px is not None:
+            result["cameras"][name]["c_mm"] = result["cameras"][name]["c_px"] * px
+    return Adjusted(cal, photos, skipped, names, result)
+
+
+def run(config: PhotosConfig, base: Path, out: Path, overwrite: bool = False, *, show_progress: bool = True) -> Path:
+    """`main` on a validated config whose paths are relative to `base` (a benchmark's variant of a config)."""
+    photo_paths(config, base)  # every photo and side file checked before the run folder is touched
+    _field(config, base)
+    run_dir = runfolder.prepare(out, overwrite=overwrite)
+    with runfolder.locked(run_dir):
+        runfolder.write_text(run_dir / CONFIG_COPY, yaml.safe_dump(config.model_dump(mode="json"), sort_keys=False))
+        runfolder.write_text(run_dir / runfolder.VERSIONS_JSON, json.dumps(runfolder.versions(), indent=2) + "\n")
+        m = measure(config, base, show_progress=show_progress)
+        field = m.field
+        rows = [
+            {"photo": p.name, "camera": p.camera, "station": p.station, "id": int(field.ids[i]), "u_px": float(u),
+             "v_px": float(v)}
+            for p in m.measured for i, (u, v) in zip(p.ids, p.uv_px)
+        ]  # fmt: skip
+        runfolder.write_csv(run_dir / DETECTIONS_CSV, rows, exact=True)
+        a = adjust(config, base, m)
+        cal, photos, names = a.cal, a.photos, a.names
+        _write_cameras(run_dir, cal, names, m.sizes, a.summary)
+        runfolder.write_csv(run_dir / "orientations.csv", orientation_rows(cal, photos, field, names), exact=True)
+        runfolder.write_csv(run_dir / "points.csv", point_rows(cal, field), exact=True)
+        runfolder.write_csv(run_dir / "check_points.csv", check_rows(cal, field), exact=True)
+        runfolder.write_csv(run_dir / "residuals.csv", residual_rows(cal, photos, field), exact=True)
+        runfolder.write_text(run_dir / SUMMARY_JSON, json.dumps(a.summary, indent=2) + "\n")
+        md, html_text, figures = photos_report(config, cal, photos, a.skipped, field, names, a.summary, m.overlays,
+                                               m.refused)  # fmt: skip
+        for fname, data in figures.items():
+            runfolder.write_bytes(run_dir / runfolder.FIGURES_DIR / fname, data)
+        runfolder.write_text(run_dir / runfolder.REPORT_MD, md)
+        runfolder.write_text(run_dir / runfolder.REPORT_HTML, html_text)
+    return run_dir
+
+
+def _write_cameras(run_dir: Path, cal, names: Names, sizes: dict, result: dict) -> None:
+    """camera.yaml (the first camera, OpenCV FileStorage), camera_<name>.yaml for each camera when there are
+    several, and rig_<name>.yaml per rig member (R, T, as cv2.stereoCalibrate returns them)."""
+    for c, name in enumerate(names.cameras):
+        k, dist = opencv_intrinsics(cal.result.estimate.intrinsics[c])
+        mine = cal.network.camera_of_photo[cal.network.photo] == c
+        rms = float(np.sqrt(np.mean(np.sum(cal.result.residuals_px[mine] ** 2, axis=1))))
+        text = camera_yaml_text(k, dist, *sizes[name], reprojection_rms_px=rms, camera_name=name)
+        if c == 0:
+            runfolder.write_text(run_dir / "camera.yaml", text)
+        if len(names.cameras) > 1:
+            runfolder.write_text(run_dir / f"camera_{name}.yaml", text)
+    for member in result["rig"]:
+        fs = cv2.FileStorage("rig.yaml", cv2.FILE_STORAGE_WRITE | cv2.FILE_STORAGE_MEMORY)
+        fs.write("reference", member["reference"])
+        fs.write("camera", member["camera"])
+        fs.write("R", np.array(member["R"]))
+        fs.write("T", np.array(member["T"]).reshape(3, 1))
+        runfolder.write_text(run_dir / f"rig_{member['camera']}.yaml", fs.releaseAndGetString())
