@@ -30,6 +30,7 @@ import cv2
 import numpy as np
 from peers.mrcal_client import calibrate_mrcal, mrcal_available
 
+from pipeline.calibration.peers import Views, kept_views, opencv_camera, opencv_stereo
 from pipeline.calibration.projection_uncertainty import network_projection_uncertainty_px, projection_uncertainty_px
 from pipeline.config_photos import load_photos_config
 from pipeline.errors import PipelineError
@@ -38,30 +39,6 @@ from pipeline.stages import photos
 REPO = Path(__file__).resolve().parent.parent
 DEFAULT_CONFIGS = [REPO / "configs" / "real_stereo.yaml", REPO / "configs" / "real_charuco.yaml"]
 Z95 = 1.959964
-
-
-def _views(ad: photos.Adjusted, camera: int) -> dict[str, tuple]:
-    """photo -> (ids (n,), object points (n, 3) float32, uv (n, 2) float32) of the image points a calibration kept,
-    for one camera; ids are the board's point ids, the peers' grid index."""
-    net = ad.cal.network
-    views = {}
-    for i, p in enumerate(ad.photos):
-        if p.camera == camera:
-            mine = net.photo == i
-            views[p.name] = (ad.cal.field_points[net.point[mine]], net.points_m[net.point[mine]].astype(np.float32),
-                             net.uv_px[mine].astype(np.float32))  # fmt: skip
-    return views
-
-
-def _opencv(views: dict, size: tuple[int, int], fix_aspect: bool) -> dict:
-    """cv2.calibrateCameraExtended (5 coefficients) from OpenCV's own start: its intrinsics and their sigmas."""
-    flags = cv2.CALIB_FIX_ASPECT_RATIO if fix_aspect else 0
-    obj = [v[1] for v in views.values()]
-    img = [v[2] for v in views.values()]
-    rms, k, dist, _, _, sd_intr = cv2.calibrateCameraExtended(obj, img, size, None, None, flags=flags)[:6]
-    sd = sd_intr.ravel()
-    return {"rms": rms, "K": k, "dist": dist.ravel(), "c": k[1, 1], "cx": k[0, 2], "cy": k[1, 2],
-            "sigma_c": sd[1], "sigma_cx": sd[2], "sigma_cy": sd[3]}  # fmt: skip
 
 
 def _row(name: str, ours: float, s_ours: float, peers: list[tuple[float | None, float | None]]) -> str:
@@ -85,7 +62,8 @@ def _mrcal(views: dict, size, board, cam: dict, sigma_px: float, at_uv: np.ndarr
     problem = {
         "image_width": size[0], "image_height": size[1], "lensmodel": "LENSMODEL_OPENCV5",
         "board": {"width": board.squares[0] - 1, "height": board.squares[1] - 1, "spacing": board.square_m},
-        "views": [{"name": n, "ids": v[0].tolist(), "uv_px": v[2].astype(float).tolist()} for n, v in views.items()],
+        "views": [{"name": n, "ids": i.tolist(), "uv_px": uv.astype(float).tolist()}
+                  for n, i, uv in zip(views.names, views.ids, views.uv_px)],
         "observed_pixel_uncertainty_px": sigma_px, "outlier_rejection": False, "regularization": False,
         "intrinsics_start": {"fx": cam["camera_matrix"][0][0], "fy": cam["camera_matrix"][1][1],
                              "cx": cam["cx_px"], "cy": cam["cy_px"], "dist": cam["distortion_coefficients"]},
@@ -102,9 +80,11 @@ def _mono(config, base, m, workdir: Path) -> None:
     for c, name in enumerate(ad.names.cameras):
         cam = ad.summary["cameras"][name]
         size = m.sizes[name]
-        views = _views(ad, c)
-        ocv = _opencv(views, size, fix_aspect="b1" not in cam["free"])
-        uv_all = np.concatenate([v[2] for v in views.values()]).astype(float)
+        views = kept_views(ad.cal, ad.photos, c)
+        o = opencv_camera(views, size, fix_aspect="b1" not in cam["free"])
+        ocv = {"c": o.k_matrix[1, 1], "cx": o.k_matrix[0, 2], "cy": o.k_matrix[1, 2], "sigma_c": o.sigma[1],
+               "sigma_cx": o.sigma[2], "sigma_cy": o.sigma[3], "rms": o.rms}  # fmt: skip
+        uv_all = np.concatenate(views.uv_px).astype(float)
         corner = uv_all[np.argmin(np.hypot(uv_all[:, 0], uv_all[:, 1]))]
         at = np.array([[(size[0] - 1) / 2, (size[1] - 1) / 2], corner])
         est = ad.cal.result.estimate
@@ -116,9 +96,17 @@ def _mono(config, base, m, workdir: Path) -> None:
         ours_io = projection_uncertainty_px(est.intrinsics[c], ad.cal.result.intrinsics_cov(c), at, distance)
         mine = ad.cal.network.camera_of_photo[ad.cal.network.photo] == c
         rms = float(np.sqrt(np.mean(np.sum(ad.cal.result.residuals_px[mine] ** 2, axis=1))))
-        print(f"\n-- camera {name} alone ({len(views)} photos, {size[0]} x {size[1]} px): reprojection RMS ours "
+        print(f"\n-- camera {name} alone ({len(views.names)} photos, {size[0]} x {size[1]} px): reprojection RMS ours "
               f"{rms:.3f}, OpenCV {ocv['rms']:.3f}" + (f", mrcal {mr['rms_reprojection_px']:.3f}" if mr else "")
               + " px")  # fmt: skip
+        every = Views([p.name for p in m.measured if p.camera == name],
+                      [p.ids for p in m.measured if p.camera == name],
+                      [m.field.world_m[p.ids].astype(np.float32) for p in m.measured if p.camera == name],
+                      [p.uv_px.astype(np.float32) for p in m.measured if p.camera == name])  # fmt: skip
+        o_all = opencv_camera(every, size, fix_aspect="b1" not in cam["free"])
+        print(f"   OpenCV on every detection ({sum(len(i) for i in every.ids)} points, none rejected): c "
+              f"{o_all.k_matrix[1, 1]:.3f}, cx {o_all.k_matrix[0, 2]:.3f}, cy {o_all.k_matrix[1, 2]:.3f} px, RMS "
+              f"{o_all.rms:.3f} px")
         print(f"{'':<10}  {'ours':>20}  {'OpenCV':>30}  {'mrcal':>30}")
         for label, key, okey, mkey in (("c [px]", "c_px", "c", "fy"), ("cx [px]", "cx_px", "cx", "cx"),
                                        ("cy [px]", "cy_px", "cy", "cy")):  # fmt: skip
@@ -140,50 +128,20 @@ def _rig(config, base, m) -> None:
     ad = photos.adjust(config, base, m)
     for rig in ad.summary["rig"]:
         c0, c1 = ad.names.cameras.index(rig["reference"]), ad.names.cameras.index(rig["camera"])
-        v0, v1 = _views(ad, c0), _views(ad, c1)
-        size = m.sizes[rig["reference"]]
         fixed = all("b1" not in ad.summary["cameras"][n]["free"] for n in (rig["reference"], rig["camera"]))
-        o0, o1 = _opencv(v0, size, fixed), _opencv(v1, size, fixed)
-        pairs = _pairs(v0, v1)
-        obj, i0, i1 = [], [], []
-        for a, b in pairs:
-            common = np.intersect1d(v0[a][0], v1[b][0])
-            ka, kb = np.searchsorted(v0[a][0], common), np.searchsorted(v1[b][0], common)
-            obj.append(v0[a][1][ka]), i0.append(v0[a][2][ka]), i1.append(v1[b][2][kb])
-        flags = cv2.CALIB_USE_INTRINSIC_GUESS | (cv2.CALIB_FIX_ASPECT_RATIO if fixed else 0)
-        ret = cv2.stereoCalibrate(obj, i0, i1, o0["K"], o0["dist"], o1["K"], o1["dist"], size, flags=flags)
-        r_cv, t_cv = ret[5], ret[6]
-        base_cv = float(np.linalg.norm(t_cv))
-        rot_cv = float(np.degrees(np.linalg.norm(cv2.Rodrigues(r_cv)[0])))
-        d_rot = float(np.degrees(np.linalg.norm(cv2.Rodrigues(np.array(rig["R"]) @ r_cv.T)[0])))
-        print(
-            f"\n-- rig {rig['camera']} from {rig['reference']} ({len(pairs)} pairs, all points control): "
-            f"reprojection RMS ours {ad.summary['reprojection_rms_px']:.3f}, cv2.stereoCalibrate {ret[0]:.3f} px"
-        )
-        print(
-            f"   baseline ours {rig['baseline']:.5f} ± {rig['sigma_baseline']:.5f}, OpenCV {base_cv:.5f}: "
-            f"{100 * (rig['baseline'] / base_cv - 1):+.3f} %"
-        )
-        print(
-            f"   rotation ours {rig['rotation_deg']:.4f}° ± {rig['sigma_rotation_deg']:.4f}°, OpenCV {rot_cv:.4f}°: "
-            f"the two rotations differ by {d_rot:.4f}°"
-        )
-        for name, k_cv in ((rig["reference"], ret[1]), (rig["camera"], ret[3])):
+        cv = opencv_stereo(kept_views(ad.cal, ad.photos, c0), kept_views(ad.cal, ad.photos, c1),
+                           m.sizes[rig["reference"]], fixed)  # fmt: skip
+        d_rot = float(np.degrees(np.linalg.norm(cv2.Rodrigues(np.array(rig["R"]) @ cv.rotation.T)[0])))
+        print(f"\n-- rig {rig['camera']} from {rig['reference']} ({cv.pairs} pairs, all points control): "
+              f"reprojection RMS ours {ad.summary['reprojection_rms_px']:.3f}, cv2.stereoCalibrate {cv.rms:.3f} px")
+        print(f"   baseline ours {rig['baseline']:.5f} ± {rig['sigma_baseline']:.5f}, OpenCV {cv.baseline:.5f}: "
+              f"{100 * (rig['baseline'] / cv.baseline - 1):+.3f} %")
+        print(f"   rotation ours {rig['rotation_deg']:.4f}° ± {rig['sigma_rotation_deg']:.4f}°, OpenCV "
+              f"{cv.rotation_deg:.4f}°: the two rotations differ by {d_rot:.4f}°")
+        for name, k_cv in zip((rig["reference"], rig["camera"]), cv.k_matrices):
             cam = ad.summary["cameras"][name]
-            print(
-                f"   {name}: c ours {cam['c_px']:.3f} ± {cam['sigma_c_px']:.3f}, OpenCV {k_cv[1, 1]:.3f}; cx "
-                f"{cam['cx_px']:.3f} / {k_cv[0, 2]:.3f}; cy {cam['cy_px']:.3f} / {k_cv[1, 2]:.3f} px"
-            )
-
-
-def _pairs(v0: dict, v1: dict) -> list[tuple[str, str]]:
-    """Photos of the two rig cameras taken at one station: matched by the digits of their names."""
-
-    def key(n: str) -> str:
-        return "".join(ch for ch in Path(n).stem if ch.isdigit())
-
-    by_key = {key(n): n for n in v1}
-    return [(a, by_key[key(a)]) for a in sorted(v0) if key(a) in by_key]
+            print(f"   {name}: c ours {cam['c_px']:.3f} ± {cam['sigma_c_px']:.3f}, OpenCV {k_cv[1, 1]:.3f}; cx "
+                  f"{cam['cx_px']:.3f} / {k_cv[0, 2]:.3f}; cy {cam['cy_px']:.3f} / {k_cv[1, 2]:.3f} px")
 
 
 def bench(config_path: Path) -> None:

@@ -90,6 +90,14 @@ def prepare(path: str | Path, overwrite: bool = False, reuse: bool = False) -> P
     refused unless `overwrite` (so no earlier run is replaced silently) or `reuse` (a stage that adds to a run
     folder, the render cache); `overwrite` also needs the folder to be a run folder (check_removable)."""
     path = Path(path)
+    check_preparable(path, overwrite, reuse)
+    path.mkdir(parents=True, exist_ok=True)
+    (path / RUN_MARKER).touch()
+    return path
+
+
+def check_preparable(path: Path, overwrite: bool = False, reuse: bool = False) -> None:
+    """prepare's refusals without creating anything: for a command that reads its inputs before it writes."""
     if path.exists() and not path.is_dir():
         raise RunFolderError(f"{path}: expected a folder for the run, found a file; fix: choose another --out")
     if _holds_files(path):
@@ -99,9 +107,6 @@ def prepare(path: str | Path, overwrite: bool = False, reuse: bool = False) -> P
             )
         if overwrite and not reuse:
             check_removable(path)
-    path.mkdir(parents=True, exist_ok=True)
-    (path / RUN_MARKER).touch()
-    return path
 
 
 def _holds_files(path: Path) -> bool:

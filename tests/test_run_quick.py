@@ -265,3 +265,60 @@ def test_html_report_opens_in_headless_chromium(quick_run, tmp_path):
     assert img is not None and img.shape == (2400, 1400)
     # a rendered page: mostly white background with dark text, tables and figures on it
     assert 0.5 < (img > 200).mean() < 0.995 and (img < 100).mean() > 0.002
+
+
+@pytest.mark.slow
+def test_photos_round_trip_recovers_the_rendered_network(quick_run, tmp_path):
+    """The synthetic-only round trip, which this test knows is synthetic: case 7's two renders with their truth
+    files left behind, the test object surveyed at sigma 2 mm (seeded noise) as a points_csv, the camera as an
+    OpenCV file (start values) with c and the principal point freed. `photos` recovers the rendered orientation
+    and calibration within their intervals: every value within 3.5 sigma, and the 15 values' sum of z^2 below
+    chi2_15's 99.9 % point (37.7)."""
+    import json
+
+    from scipy import stats
+
+    from pipeline.__main__ import main as cli
+    from pipeline.camera.exposure import case_exposures
+    from pipeline.camera.frames import rotation_deg_from
+    from pipeline.camera.opencv_file import camera_yaml_text
+    from pipeline.testfield.grid import build_test_object
+
+    out, _ = quick_run
+    config = load_config(QUICK)
+    case = next(c for c in config.cases if c.name == "7")
+    exposures = case_exposures(config, case)
+    images = tmp_path / "images"
+    images.mkdir()
+    for k in (1, 2):
+        shutil.copy(out / "cases" / "7" / f"station{k}" / "image.exr", images / f"station{k}.exr")
+    obj = build_test_object(config.test_object)
+    rng = np.random.default_rng(16)
+    surveyed = obj.points_m + rng.normal(0.0, 0.002, obj.points_m.shape)
+    lines = ["id,X_m,Y_m,Z_m,sigma_m"] + [f"{i},{float(x)!r},{float(y)!r},{float(z)!r},0.002" for i, (x, y, z) in
+                                          zip(obj.target_id, surveyed)]  # fmt: skip
+    (tmp_path / "field.csv").write_text("\n".join(lines) + "\n")
+    cam = exposures[0].camera
+    k_matrix, dist = cam.to_opencv()
+    (tmp_path / "camera.yaml").write_text(camera_yaml_text(k_matrix, dist, cam.width_px, cam.height_px))
+    (tmp_path / "photos.yaml").write_text(
+        "name: quick-7\nphotos:\n  - glob: images/*.exr\ncamera: {calibrate: true, free: [c, pp], file: camera.yaml}\n"
+        f"test_field: {{points_csv: field.csv, plates: {{target_diameter_m: {config.test_object.target_diameter_m}}}}}\n"
+    )
+    run_dir = tmp_path / "run"
+    assert cli(["photos", str(tmp_path / "photos.yaml"), "--out", str(run_dir), "--quiet"]) == 0
+    summary = json.loads((run_dir / "summary.json").read_text())
+    assert summary["n_photos_used"] == 2
+    z = []
+    got = summary["cameras"]["camera"]
+    for key, true in (("c_px", cam.c_px), ("cx_px", cam.cx_px), ("cy_px", cam.cy_px)):
+        z.append((got[key] - true) / got[f"sigma_{key}"])
+    rows = {r["photo"]: r for r in read_rows(run_dir / "orientations.csv")}
+    for k, e in enumerate(exposures, start=1):
+        r = rows[f"station{k}.exr"]
+        truth = list(e.position_m) + list(rotation_deg_from(e.cam_from_object))
+        for key, true in zip(("X0_m", "Y0_m", "Z0_m", "omega_deg", "phi_deg", "kappa_deg"), truth):
+            z.append((float(r[key]) - true) / float(r[f"sigma_{key}"]))
+    z = np.array(z)
+    assert np.all(np.abs(z) < 3.5), z
+    assert np.sum(z**2) < stats.chi2.ppf(0.999, len(z)), z

@@ -39,6 +39,11 @@ N_INTRINSICS = len(INTRINSICS)
 # is a mapping job, not a calibration, and wants a sparse (Schur) solver.
 MAX_UNKNOWNS = 5000
 _LAMBDA_FIRST, _LAMBDA_UP, _LAMBDA_DOWN, _LAMBDA_MAX = 1e-6, 10.0, 10.0, 1e10
+# A scaled normal matrix whose eigenvalues span more than this has a direction the data do not determine (double
+# precision leaves ~1e-16; a calibration's strongest correlations, k2-k3 at r = 0.999, give ~1e-6).
+_RCOND_MIN = 1e-12
+# Damping (relative to the diagonal) below which a step is the Gauss-Newton step to 0.1 %.
+_LAMBDA_CONVERGED = 1e-3
 
 
 def opencv_intrinsics(theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -322,7 +327,7 @@ def _check(net: Network, start: Estimate, free: np.ndarray, lay: Layout) -> int:
 
 
 def adjust_self_calibration(
-    net: Network, start: Estimate, free_intrinsics: np.ndarray, *, max_iterations: int = 100, tol: float = 1e-6
+    net: Network, start: Estimate, free_intrinsics: np.ndarray, *, max_iterations: int = 100, tol: float = 1e-5
 ) -> SelfCalibration:
     """Adjust the network from `start`; free_intrinsics (C, 9) bool says which INTRINSICS each camera adjusts.
 
@@ -354,7 +359,8 @@ def adjust_self_calibration(
             trial = _step(est, lay, dx)
             res_t, _ = _linearise(net, trial, lay, False)
             cost_t = float(res_t @ res_t)
-            if np.isfinite(cost_t) and cost_t <= cost:
+            # a cost equal to rounding (1e-12 relative) is no rise: refusing it would only inflate the damping
+            if np.isfinite(cost_t) and cost_t <= cost * (1.0 + 1e-12):
                 break
             lam *= _LAMBDA_UP
             if lam > _LAMBDA_MAX:
@@ -363,10 +369,13 @@ def adjust_self_calibration(
         if converged:
             break
         est, iterations = trial, iterations + 1
+        lam_used = lam
         res, jac = _linearise(net, est, lay, True)
         cost = float(res @ res)
+        # a small step only means convergence when the damping did not make it small
+        small = np.all(np.abs(dx) * np.sqrt(diag) < tol)
         lam = max(lam / _LAMBDA_DOWN, 1e-12)
-        if np.all(np.abs(dx) * np.sqrt(diag) < tol):
+        if small and lam_used <= _LAMBDA_CONVERGED:
             converged = True
             break
     if not converged:
@@ -375,12 +384,13 @@ def adjust_self_calibration(
             "(camera block or file), the board's dimensions, and that every photo shows the test field"
         )
     normal = (jac.T @ jac).toarray()
-    try:
-        q = linalg.inv(normal, check_finite=True)
-    except linalg.LinAlgError:
-        raise AdjustmentError(_singular_message(lay, _weak_columns(normal))) from None
-    if not np.all(np.isfinite(q)) or np.any(np.diag(q) <= 0):
+    # The inverse through the eigen-decomposition of the scaled normal matrix: its smallest eigenvalue tells a
+    # datum defect or an inseparable parameter apart from a well-posed network before anything is inverted.
+    d = 1.0 / np.sqrt(np.diag(normal))
+    w, v = np.linalg.eigh(normal * np.outer(d, d))
+    if w[0] <= _RCOND_MIN * w[-1]:
         raise AdjustmentError(_singular_message(lay, _weak_columns(normal)))
+    q = (v / w) @ v.T * np.outer(d, d)
     sigma0_sq = cost / redundancy
     m = len(net.photo)
     # Q_vv = I - J Q J^T for whitened observations: the redundancy number of each row, computed in row chunks so

@@ -11,6 +11,7 @@ bundle's redundancy.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -33,6 +34,9 @@ FREE_COLUMNS = {"c": (0,), "pp": (1, 2), "k1": (3,), "k2": (4,), "p1": (5,), "p2
 # More rejections than this share of the image points say the model (or the board's geometry), not the points, is
 # wrong: the rejection stops there and the report shows the residuals as they are.
 MAX_REJECTED_SHARE = 0.05
+# The image sigma's variance-component iteration: it converges in two or three steps; 0.1 % is far below its own
+# sampling error (sqrt(1 / (2 r)), 2 % at r = 1,000).
+VARIANCE_COMPONENT_ITERATIONS, VARIANCE_COMPONENT_TOL = 10, 1e-3
 
 
 def free_mask(names) -> np.ndarray:
@@ -131,6 +135,23 @@ def _tau(sc: SelfCalibration) -> np.ndarray:
     return np.nanmax(np.where(np.isnan(t), -np.inf, t), axis=1)
 
 
+def _adjusted(net: Network, est: Estimate, free: np.ndarray, estimate_sigma: bool) -> SelfCalibration:
+    """The adjustment, and with weighted control and no a-priori image sigma, the image sigma estimated from the
+    image residuals' own redundancy (a variance component, Foerstner's iteration): their weights relative to the
+    control's are then right, which the covariance of the check points depends on."""
+    sc = adjust_self_calibration(net, est, free)
+    for _ in range(VARIANCE_COMPONENT_ITERATIONS if estimate_sigma else 0):
+        r_image = float(sc.redundancy_px.sum())
+        if r_image < 1:
+            break
+        sigma = sc.sigma_px * float(np.sqrt(np.sum((sc.residuals_px / sc.sigma_px) ** 2) / r_image))
+        if abs(sigma / sc.sigma_px - 1) < VARIANCE_COMPONENT_TOL:
+            break
+        net = dataclasses.replace(net, sigma_px=sigma)
+        sc = adjust_self_calibration(net, sc.estimate, free)
+    return sc
+
+
 def _removable(net: Network, keep: np.ndarray, i: int, min_points: int) -> bool:
     """Whether dropping image point i leaves its photo at least min_points points and a free point two rays."""
     photo, point = net.photo[i], net.point[i]
@@ -153,7 +174,8 @@ def calibrate(
 ) -> Calibration:
     """Adjust, then drop the image point with the largest standardized residual above rejection_k and adjust
     again, until none is above it (or MAX_REJECTED_SHARE went). free: (C, 9) bool. sigma_px: the a-priori sigma
-    of an image coordinate for the variance test (None: not tested; the weights are then 1 px^-2)."""
+    of an image coordinate for the variance test (None: not tested; the image sigma is then estimated from the
+    image residuals when the control is weighted, and 1 px otherwise, which only scales sigma0_hat)."""
     net, field_points, is_check = build_network(field, photos, 1.0 if sigma_px is None else sigma_px)
     est = Estimate(
         start.intrinsics, start.station_rvec, start.station_tvec, start.member_rvec, start.member_tvec,
@@ -162,8 +184,10 @@ def calibrate(
     keep = np.ones(len(net.photo), dtype=bool)
     cap = math.floor(MAX_REJECTED_SHARE * len(net.photo))
     rejected, taus = [], []
+    estimate_sigma = sigma_px is None and bool(np.any(np.isfinite(net.point_sigma_m) & (net.point_sigma_m > 0)))
     while True:
-        sc = adjust_self_calibration(net.kept(keep), est, free)
+        sc = _adjusted(net.kept(keep), est, free, estimate_sigma)
+        net = dataclasses.replace(net, sigma_px=sc.sigma_px)
         est = sc.estimate
         tau = np.full(len(net.photo), np.nan)
         tau[keep] = _tau(sc)

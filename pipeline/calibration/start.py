@@ -13,16 +13,34 @@ from ..errors import AdjustmentError
 from .field import PhotoPoints, TestField
 
 
+def _normaliser(x: np.ndarray) -> np.ndarray:
+    """Hartley's similarity (d+1, d+1) taking points (n, d) to centroid 0 and RMS distance sqrt(d)."""
+    d = x.shape[1]
+    centre = x.mean(axis=0)
+    scale = np.sqrt(d) / max(float(np.sqrt(np.mean(np.sum((x - centre) ** 2, axis=1)))), 1e-300)
+    t = np.eye(d + 1)
+    t[:d, :d] *= scale
+    t[:d, d] = -scale * centre
+    return t
+
+
 def _dlt_camera(world_m: np.ndarray, uv_px: np.ndarray) -> np.ndarray | None:
-    """K (3, 3) from the DLT of one photo of a non-planar field (>= 6 points), or None if it is degenerate."""
+    """K (3, 3) from the DLT of one photo of a non-planar field (>= 6 points), or None if it is degenerate.
+    Both sides are normalised first (Hartley): raw pixels and metres make the design matrix ill-conditioned."""
+    tw, ti = _normaliser(world_m), _normaliser(uv_px)
+    xw = np.column_stack([world_m, np.ones(len(world_m))]) @ tw.T
+    xi = np.column_stack([uv_px, np.ones(len(uv_px))]) @ ti.T
     a = []
-    for (x, y, z), (u, v) in zip(world_m, uv_px):
-        a.append([x, y, z, 1, 0, 0, 0, 0, -u * x, -u * y, -u * z, -u])
-        a.append([0, 0, 0, 0, x, y, z, 1, -v * x, -v * y, -v * z, -v])
+    for (x, y, z, w), (u, v, _) in zip(xw, xi):
+        a.append([x, y, z, w, 0, 0, 0, 0, -u * x, -u * y, -u * z, -u * w])
+        a.append([0, 0, 0, 0, x, y, z, w, -v * x, -v * y, -v * z, -v * w])
     _, s, vt = np.linalg.svd(np.asarray(a))
     if s[-2] <= 1e-12 * s[0]:
         return None
-    k = cv2.decomposeProjectionMatrix(vt[-1].reshape(3, 4))[0]
+    proj = np.linalg.inv(ti) @ vt[-1].reshape(3, 4) @ tw
+    if np.linalg.det(proj[:, :3]) < 0:  # P and -P both solve the DLT; the camera has det(M) > 0
+        proj = -proj
+    k = cv2.decomposeProjectionMatrix(proj)[0]
     k = k / k[2, 2]
     return k if k[0, 0] > 0 and k[1, 1] > 0 else None
 

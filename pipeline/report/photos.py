@@ -38,7 +38,8 @@ def _overlay(small: np.ndarray, size: tuple[int, int], used_uv: np.ndarray, reje
     ax.set_xlim(-0.5, w - 0.5)
     ax.set_ylim(h - 0.5, -0.5)
     ax.set_title(title, fontsize=9)
-    ax.legend(fontsize=7, loc="lower right", framealpha=0.8)
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(fontsize=7, loc="lower right", framealpha=0.8)
     return png_bytes(fig, dpi=90)
 
 

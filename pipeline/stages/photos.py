@@ -35,6 +35,9 @@ from ..report.photos import overlay_image, photos_report
 from ..testfield.plates import plate_of_diameter
 
 SUMMARY_JSON = "summary.json"
+# What a run writes after the detections; a re-run with --overwrite removes these first.
+OUTPUTS = ("summary.json", "camera.yaml", "orientations.csv", "points.csv", "check_points.csv", "residuals.csv",
+           "report.md", "report.html")
 DETECTIONS_CSV = "detections.csv"
 CONFIG_COPY = "config.photos.yaml"
 # Fewer check points than this leave their ratio's interval too wide to tell anything (nu ~ 3 n / 3 per axis).
@@ -229,13 +232,18 @@ def adjust(config: PhotosConfig, base: Path, m: Measurements) -> Adjusted:
 
 def run(config: PhotosConfig, base: Path, out: Path, overwrite: bool = False, *, show_progress: bool = True) -> Path:
     """`main` on a validated config whose paths are relative to `base` (a benchmark's variant of a config)."""
-    photo_paths(config, base)  # every photo and side file checked before the run folder is touched
-    _field(config, base)
+    runfolder.check_preparable(Path(out), overwrite)
+    # Every photo is read and measured before the run folder is touched: a missing, unreadable or foreign file
+    # stops the command with an earlier run in --out as it was.
+    m = measure(config, base, show_progress=show_progress)
     run_dir = runfolder.prepare(out, overwrite=overwrite)
     with runfolder.locked(run_dir):
+        for name in OUTPUTS:  # an earlier run's results must not survive beside this run's detections
+            (run_dir / name).unlink(missing_ok=True)
+        for old in (run_dir / runfolder.FIGURES_DIR).glob("photo_*.png"):
+            old.unlink()
         runfolder.write_text(run_dir / CONFIG_COPY, yaml.safe_dump(config.model_dump(mode="json"), sort_keys=False))
         runfolder.write_text(run_dir / runfolder.VERSIONS_JSON, json.dumps(runfolder.versions(), indent=2) + "\n")
-        m = measure(config, base, show_progress=show_progress)
         field = m.field
         rows = [
             {"photo": p.name, "camera": p.camera, "station": p.station, "id": int(field.ids[i]), "u_px": float(u),
