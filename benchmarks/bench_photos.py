@@ -3,10 +3,10 @@ rig) and mrcal, printed side by side, with the figures issue 16's done-when line
 
     python benchmarks/bench_photos.py [CONFIG ...]
 
-Default configs: configs/real_stereo.yaml and configs/real_charuco.yaml. Each is measured and adjusted as the
-photos command does (nothing written), then adjusted again with every board point as control, and the image points
-that adjustment kept go to the peers with the same distortion model (k1 k2 p1 p2 k3; the aspect fixed when b1 is
-not adjusted), each camera on its own for calibrateCamera and mrcal, the rig for stereoCalibrate:
+Default configs: configs/photos/real_stereo.yaml and configs/photos/real_charuco.yaml. Each is measured and
+adjusted as the photos command does (nothing written), then adjusted again with every board point as control, and
+the image points that adjustment kept go to the peers with the same distortion model (k1 k2 p1 p2 k3; the aspect
+fixed when b1 is not adjusted), each camera on its own for calibrateCamera and mrcal, the rig for stereoCalibrate:
 
 - intrinsics c (fy), cx, cy: ours +- sigma, OpenCV's +- its stdDeviationsIntrinsics, mrcal's +- its sigma, and
   whether each peer lies inside our 95 % interval (|ours - peer| <= 1.96 sigma_ours);
@@ -37,7 +37,7 @@ from pipeline.errors import PipelineError
 from pipeline.stages import photos
 
 REPO = Path(__file__).resolve().parent.parent
-DEFAULT_CONFIGS = [REPO / "configs" / "real_stereo.yaml", REPO / "configs" / "real_charuco.yaml"]
+DEFAULT_CONFIGS = [REPO / "configs" / "photos" / "real_stereo.yaml", REPO / "configs" / "photos" / "real_charuco.yaml"]
 Z95 = 1.959964
 
 
@@ -104,9 +104,11 @@ def _mono(config, base, m, workdir: Path) -> None:
                       [m.field.world_m[p.ids].astype(np.float32) for p in m.measured if p.camera == name],
                       [p.uv_px.astype(np.float32) for p in m.measured if p.camera == name])  # fmt: skip
         o_all = opencv_camera(every, size, fix_aspect="b1" not in cam["free"])
-        print(f"   OpenCV on every detection ({sum(len(i) for i in every.ids)} points, none rejected): c "
-              f"{o_all.k_matrix[1, 1]:.3f}, cx {o_all.k_matrix[0, 2]:.3f}, cy {o_all.k_matrix[1, 2]:.3f} px, RMS "
-              f"{o_all.rms:.3f} px")
+        print(
+            f"   OpenCV on every detection ({sum(len(i) for i in every.ids)} points, none rejected): c "
+            f"{o_all.k_matrix[1, 1]:.3f}, cx {o_all.k_matrix[0, 2]:.3f}, cy {o_all.k_matrix[1, 2]:.3f} px, RMS "
+            f"{o_all.rms:.3f} px"
+        )
         print(f"{'':<10}  {'ours':>20}  {'OpenCV':>30}  {'mrcal':>30}")
         for label, key, okey, mkey in (("c [px]", "c_px", "c", "fy"), ("cx [px]", "cx_px", "cx", "cx"),
                                        ("cy [px]", "cy_px", "cy", "cy")):  # fmt: skip
@@ -132,16 +134,24 @@ def _rig(config, base, m) -> None:
         cv = opencv_stereo(kept_views(ad.cal, ad.photos, c0), kept_views(ad.cal, ad.photos, c1),
                            m.sizes[rig["reference"]], fixed)  # fmt: skip
         d_rot = float(np.degrees(np.linalg.norm(cv2.Rodrigues(np.array(rig["R"]) @ cv.rotation.T)[0])))
-        print(f"\n-- rig {rig['camera']} from {rig['reference']} ({cv.pairs} pairs, all points control): "
-              f"reprojection RMS ours {ad.summary['reprojection_rms_px']:.3f}, cv2.stereoCalibrate {cv.rms:.3f} px")
-        print(f"   baseline ours {rig['baseline']:.5f} ± {rig['sigma_baseline']:.5f}, OpenCV {cv.baseline:.5f}: "
-              f"{100 * (rig['baseline'] / cv.baseline - 1):+.3f} %")
-        print(f"   rotation ours {rig['rotation_deg']:.4f}° ± {rig['sigma_rotation_deg']:.4f}°, OpenCV "
-              f"{cv.rotation_deg:.4f}°: the two rotations differ by {d_rot:.4f}°")
+        print(
+            f"\n-- rig {rig['camera']} from {rig['reference']} ({cv.pairs} pairs, all points control): "
+            f"reprojection RMS ours {ad.summary['reprojection_rms_px']:.3f}, cv2.stereoCalibrate {cv.rms:.3f} px"
+        )
+        print(
+            f"   baseline ours {rig['baseline']:.5f} ± {rig['sigma_baseline']:.5f}, OpenCV {cv.baseline:.5f}: "
+            f"{100 * (rig['baseline'] / cv.baseline - 1):+.3f} %"
+        )
+        print(
+            f"   rotation ours {rig['rotation_deg']:.4f}° ± {rig['sigma_rotation_deg']:.4f}°, OpenCV "
+            f"{cv.rotation_deg:.4f}°: the two rotations differ by {d_rot:.4f}°"
+        )
         for name, k_cv in zip((rig["reference"], rig["camera"]), cv.k_matrices):
             cam = ad.summary["cameras"][name]
-            print(f"   {name}: c ours {cam['c_px']:.3f} ± {cam['sigma_c_px']:.3f}, OpenCV {k_cv[1, 1]:.3f}; cx "
-                  f"{cam['cx_px']:.3f} / {k_cv[0, 2]:.3f}; cy {cam['cy_px']:.3f} / {k_cv[1, 2]:.3f} px")
+            print(
+                f"   {name}: c ours {cam['c_px']:.3f} ± {cam['sigma_c_px']:.3f}, OpenCV {k_cv[1, 1]:.3f}; cx "
+                f"{cam['cx_px']:.3f} / {k_cv[0, 2]:.3f}; cy {cam['cy_px']:.3f} / {k_cv[1, 2]:.3f} px"
+            )
 
 
 def bench(config_path: Path) -> None:

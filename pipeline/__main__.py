@@ -61,7 +61,7 @@ def _parser() -> argparse.ArgumentParser:
     a.add_argument("--quiet", action="store_true", help="no progress bars")
 
     ph = sub.add_parser("photos", help="calibrate and orient photographs of a test field, with check points")
-    ph.add_argument("config", help="YAML photos config, e.g. configs/real_charuco.yaml")
+    ph.add_argument("config", help="YAML photos config, e.g. configs/photos/real_charuco.yaml")
     ph.add_argument("--out", default=None, help="run folder (default: a new folder under outputs/)")
     ph.add_argument("--overwrite", action="store_true", help="replace a run already in --out")
     ph.add_argument("--quiet", action="store_true", help="no progress bar")

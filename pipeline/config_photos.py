@@ -140,6 +140,23 @@ class RigConfig(ConfigModel):
     cameras: tuple[str, ...] = Field(min_length=2)
 
 
+class TwinConfig(ConfigModel):
+    """The synthetic twin: the estimated network rendered (Mitsuba) and measured and adjusted again. spp: samples
+    per pixel (a power of two); blur_sigma_px: the optics' Gaussian blur; the sensor is the project's default
+    (docs/render.md); seed: the noise's."""
+
+    spp: int = Field(default=16, ge=1, le=1024)
+    blur_sigma_px: float = Field(default=0.7, ge=0, le=20)
+    seed: int = Field(default=0, ge=0)
+
+    @field_validator("spp")
+    @classmethod
+    def _power_of_two(cls, v: int) -> int:
+        if v & (v - 1):
+            raise ValueError(f"expected a power of two, found {v}")
+        return v
+
+
 class PhotosConfig(ConfigModel):
     """The whole config of the photos command; `base_dir` (not a key) is the config file's folder."""
 
@@ -152,6 +169,7 @@ class PhotosConfig(ConfigModel):
     image_sigma_px: float | None = Field(default=None, gt=0, le=100)
     rejection_k: float = Field(default=4.0, ge=2.5, le=100)
     min_points: int = Field(default=8, ge=4)
+    twin: TwinConfig | None = None
 
     @field_validator("name")
     @classmethod

@@ -3,7 +3,7 @@
 # Usage: bash scripts/setup_peers.sh   (from anywhere)
 #
 # Kept apart from scripts/setup.sh on purpose: no test needs these tools, only the peer benchmark
-# (benchmarks/peers/demo_charuco_mrcal.py), and the install is large (~200 Debian packages: mrcal pulls in OpenCV 4.6,
+# (benchmarks/bench_photos.py), and the install is large (~200 Debian packages: mrcal pulls in OpenCV 4.6,
 # matplotlib, gnuplot, scipy, ...), so the ordinary set-up stays lean.
 #
 #   python3-mrcal  mrcal 2.2 (Debian 12) for the system Python 3.11, /usr/bin/python3. PyPI has mrcal wheels only for

@@ -4,6 +4,7 @@ detections."""
 
 from __future__ import annotations
 
+import csv
 import dataclasses
 import json
 import shutil
@@ -22,13 +23,32 @@ from pipeline.stages import photos
 from .conftest import REPO
 
 REAL = REPO.parent / "shared" / "real"
-STEREO, CHARUCO = REPO / "configs" / "real_stereo.yaml", REPO / "configs" / "real_charuco.yaml"
+STEREO, CHARUCO = REPO / "configs" / "photos" / "real_stereo.yaml", REPO / "configs" / "photos" / "real_charuco.yaml"
 needs_real = pytest.mark.skipif(not REAL.is_dir(), reason=f"the real photographs are not at {REAL}")
 
 
 def _every_point_control(m: photos.Measurements) -> photos.Measurements:
     """The same detections with no check point held out: OpenCV's problem, for a like-for-like comparison."""
     return dataclasses.replace(m, field=dataclasses.replace(m.field, check=np.zeros(len(m.field.ids), bool)))
+
+
+@pytest.fixture(scope="module")
+def stereo_measured():
+    config, base = load_photos_config(STEREO)
+    return config, base, photos.measure(config, base, show_progress=False)
+
+
+@pytest.fixture(scope="module")
+def charuco_measured():
+    config, base = load_photos_config(CHARUCO)
+    return config, base, photos.measure(config, base, show_progress=False)
+
+
+@pytest.fixture(scope="module")
+def charuco_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("charuco") / "run"
+    assert cli(["photos", str(CHARUCO), "--out", str(out), "--quiet"]) == 0
+    return out
 
 
 @pytest.fixture(scope="module")
@@ -59,11 +79,11 @@ def test_stereo_rig_uses_every_image_within_the_reprojection_bound(stereo_run):
 
 
 @needs_real
-def test_stereo_rig_agrees_with_stereo_calibrate():
+def test_stereo_rig_agrees_with_stereo_calibrate(stereo_measured):
     """On the same detections, every point as control (OpenCV's problem): the baseline within 1 % and the relative
     rotation within 0.05 deg of cv2.stereoCalibrate's (measured: 0.001 % and 0.002 deg)."""
-    config, base = load_photos_config(STEREO)
-    m = _every_point_control(photos.measure(config, base, show_progress=False))
+    config, base, m = stereo_measured
+    m = _every_point_control(m)
     ad = photos.adjust(config, base, m)
     rig = ad.summary["rig"][0]
     cv = opencv_stereo(kept_views(ad.cal, ad.photos, 0), kept_views(ad.cal, ad.photos, 1), (640, 480), True)
@@ -74,8 +94,8 @@ def test_stereo_rig_agrees_with_stereo_calibrate():
 
 
 @needs_real
-def test_check_points_inside_or_the_report_names_the_systematic_effect(stereo_run, tmp_path):
-    for run_dir in (stereo_run, _charuco_run(tmp_path)):
+def test_check_points_inside_or_the_report_names_the_systematic_effect(stereo_run, charuco_run):
+    for run_dir in (stereo_run, charuco_run):
         summary = json.loads((run_dir / "summary.json").read_text())
         report = (run_dir / "report.md").read_text()
         assert summary["n_check_points"] >= 6
@@ -84,19 +104,12 @@ def test_check_points_inside_or_the_report_names_the_systematic_effect(stereo_ru
             assert "neighbouring image points have correlated residuals" in report
 
 
-def _charuco_run(tmp_path):
-    out = tmp_path / "charuco"
-    assert cli(["photos", str(CHARUCO), "--out", str(out), "--quiet"]) == 0
-    return out
-
-
 @needs_real
-def test_charuco_within_the_bound_and_opencv_inside_our_intervals():
+def test_charuco_within_the_bound_and_opencv_inside_our_intervals(charuco_measured):
     """Reprojection RMS <= 0.35 px; c and the principal point within our 95 % intervals of cv2.calibrateCamera's
     with the same model (k1 k2 p1 p2 k3, aspect fixed) on the points the run kept. (On every detection, the 12
     points the run rejects included, OpenCV's c is 1.5 px lower: benchmarks/bench_photos.py prints both.)"""
-    config, base = load_photos_config(CHARUCO)
-    m = photos.measure(config, base, show_progress=False)
+    config, base, m = charuco_measured
     ad = photos.adjust(config, base, m)
     assert ad.summary["reprojection_rms_px"] <= 0.35
     cam = ad.summary["cameras"]["camera"]
@@ -201,3 +214,17 @@ def test_a_bad_photos_config_says_what_was_expected(tmp_path, yaml_text, message
     path.write_text(yaml_text + "test_field: {board: {type: chessboard, squares: [10, 7], square_m: 1}}\n")
     with pytest.raises(ConfigError, match=message):
         load_photos_config(path)
+
+
+@needs_real
+def test_the_twin_recovers_its_own_network(stereo_run):
+    """configs/photos/real_stereo.yaml renders its twin: every photo rendered and measured, and each interior parameter,
+    the baseline and the rotation the twin's adjustment finds within 4 of its sigmas of the real estimate it was
+    rendered from (about 20 values: 4 sigma leaves a 0.1 % chance of a false failure)."""
+    twin = json.loads((stereo_run / "twin" / "summary.json").read_text())
+    assert twin["n_photos_used"] == 26
+    assert len(list((stereo_run / "twin").glob("*.png"))) == 26
+    rows = list(csv.DictReader((stereo_run / "twin.csv").open()))
+    z = [float(r["twin_minus_real_sigma"]) for r in rows if r["twin_minus_real_sigma"]]
+    assert len(z) >= 16 and max(abs(v) for v in z) < 4, z
+    assert 'id="twin"' in (stereo_run / "report.html").read_text()

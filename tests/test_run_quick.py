@@ -303,7 +303,8 @@ def test_photos_round_trip_recovers_the_rendered_network(quick_run, tmp_path):
     (tmp_path / "camera.yaml").write_text(camera_yaml_text(k_matrix, dist, cam.width_px, cam.height_px))
     (tmp_path / "photos.yaml").write_text(
         "name: quick-7\nphotos:\n  - glob: images/*.exr\ncamera: {calibrate: true, free: [c, pp], file: camera.yaml}\n"
-        f"test_field: {{points_csv: field.csv, plates: {{target_diameter_m: {config.test_object.target_diameter_m}}}}}\n"
+        "test_field: {points_csv: field.csv, plates: {target_diameter_m: "
+        f"{config.test_object.target_diameter_m}}}}}\ntwin: {{spp: 4}}\n"
     )
     run_dir = tmp_path / "run"
     assert cli(["photos", str(tmp_path / "photos.yaml"), "--out", str(run_dir), "--quiet"]) == 0
@@ -322,3 +323,6 @@ def test_photos_round_trip_recovers_the_rendered_network(quick_run, tmp_path):
     z = np.array(z)
     assert np.all(np.abs(z) < 3.5), z
     assert np.sum(z**2) < stats.chi2.ppf(0.999, len(z)), z
+    # the twin of a rendered network is rendered again from the estimate: its plates are found in both photos
+    twin = json.loads((run_dir / "twin" / "summary.json").read_text())
+    assert twin["n_photos_used"] == 2 and twin["n_image_points"] >= 0.9 * summary["n_image_points"]

@@ -5,6 +5,9 @@ calibration and the downsampled photos in; Markdown, HTML and PNG bytes out."""
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+from dataclasses import field as dataclass_field
+
 import numpy as np
 
 from ..adjustment.self_calibration import INTRINSICS
@@ -104,9 +107,54 @@ def _systematic_evidence(diag) -> list[str]:
     return lines
 
 
-def photos_report(config, cal, photos, skipped, field, names, result: dict, overlays: dict, refused: dict):
+@dataclass(frozen=True)
+class Twin:
+    """The twin's part of the report: comparison rows (calibration/twin_comparison.py) or None, a note when it was
+    not rendered, and {photo: overlay_image(...)} of the renders."""
+
+    rows: list[dict] | None = None
+    note: str = ""
+    shown: dict = dataclass_field(default_factory=dict)
+
+
+def _twin_section(twin: Twin, overlays: dict, figures: dict) -> list[str]:
+    md = ["## Synthetic twin {#twin}", ""]
+    if twin.rows is None:
+        return md + [f"The twin was {twin.note}.", ""]
+    md += [
+        "The estimated network (poses, interior orientation, distortion, the field) rendered with Mitsuba and "
+        "measured and adjusted again. The twin's truth is the real estimate: twin − real in the twin's σ says "
+        "whether the adjustment recovers its own network; where the real figures are larger, the difference is what "
+        "the model and the sensor model leave out.",
+        "",
+        "| quantity | real | twin | twin − real | twin / real | (twin − real) / σ |",
+        "|---|---|---|---|---|---|",
+    ]
+    for r in twin.rows:
+        cells = [significant(r[k], d) if isinstance(r.get(k), float) else str(r.get(k, "–"))
+                 for k, d in (("real", 6), ("twin", 6), ("twin_minus_real", 3))]  # fmt: skip
+        ratio = f"{r['ratio']:.2f}" if "ratio" in r else "–"
+        z = f"{r['twin_minus_real_sigma']:+.2f}" if "twin_minus_real_sigma" in r else "–"
+        unit = f" ({r['unit']})" if r["unit"] else ""
+        md.append(f"| {r['quantity']}{unit} | {cells[0]} | {cells[1]} | {cells[2]} | {ratio} | {z} |")
+    md.append("")
+    first = next(iter(twin.shown), None)
+    if first is not None:
+        (real, size), (synthetic, _) = overlays[first], twin.shown[first]
+        fig, axes = plt.subplots(1, 2, figsize=(11.0, 11.0 * size[1] / size[0] / 2 + 0.6))
+        for ax, img, title in ((axes[0], real, f"{first} (real)"), (axes[1], synthetic, "its twin")):
+            ax.imshow(img, cmap="gray", vmin=0, vmax=1, interpolation="none")
+            ax.set_title(title, fontsize=9)
+            ax.set_axis_off()
+        figures["twin.png"] = png_bytes(fig)
+        md += [f"![{first} and its twin, side by side](figures/twin.png){{#fig-twin}}", ""]
+    return md
+
+
+def photos_report(config, cal, photos, skipped, field, names, result: dict, overlays: dict, refused: dict,
+                  twin: Twin = Twin()):  # fmt: skip
     """(Markdown, HTML, {figure file: PNG bytes}). overlays: photo name -> overlay_image(...); refused: photo
-    name -> (k, 2) candidates the detector refused."""
+    name -> (k, 2) candidates the detector refused; twin: the synthetic twin's comparison."""
     figures: dict[str, bytes] = {}
     sizes = {}
     for p in photos + skipped:
@@ -184,6 +232,8 @@ def photos_report(config, cal, photos, skipped, field, names, result: dict, over
     for p in skipped:
         md.append(f"| {p.name} | {p.camera} | skipped: {p.reason} | | |")
     md.append("")
+    if config.twin is not None:
+        md += _twin_section(twin, overlays, figures)
     for i, p in enumerate(photos + skipped):
         small, size = overlays[p.name]
         if i < len(photos):

@@ -26,18 +26,36 @@ from ..calibration.field import PhotoPoints, TestField, board_field, parse_point
 from ..calibration.measure import board_field_points, measure_board, measure_plates
 from ..calibration.start import camera_start, network_start
 from ..calibration.tables import Names, check_rows, orientation_rows, point_rows, residual_rows, summary
+from ..calibration.twin_comparison import comparison_rows
 from ..camera.model import CameraModel
 from ..camera.opencv_file import camera_yaml_text, read_camera_file
-from ..config_photos import PhotosConfig, load_photos_config, photo_paths, side_file
+from ..config import SensorConfig
+from ..config_photos import PhotoEntry, PhotosConfig, load_photos_config, photo_paths, side_file
 from ..detect.images import load_image
-from ..errors import AdjustmentError, ConfigError
-from ..report.photos import overlay_image, photos_report
+from ..errors import AdjustmentError, ConfigError, PipelineError
+from ..imaging.render.twin import render_board_photo, render_plates_photo
+from ..imaging.sensor import apply_sensor, full_scale
+from ..imaging.variant import set_variant
+from ..report.photos import Twin, overlay_image, photos_report
+from ..testfield.board_image import board_image
 from ..testfield.plates import plate_of_diameter
 
 SUMMARY_JSON = "summary.json"
 # What a run writes after the detections; a re-run with --overwrite removes these first.
-OUTPUTS = ("summary.json", "camera.yaml", "orientations.csv", "points.csv", "check_points.csv", "residuals.csv",
-           "report.md", "report.html")
+OUTPUTS = (
+    "summary.json",
+    "camera.yaml",
+    "orientations.csv",
+    "points.csv",
+    "check_points.csv",
+    "residuals.csv",
+    "report.md",
+    "report.html",
+    "twin.csv",
+    "twin/summary.json",
+)
+TWIN_DIR, TWIN_CSV = "twin", "twin.csv"
+TWIN_PITCH_UM = 5.0  # a pitch for the twin's camera model when the config gives none: the render is in pixels
 DETECTIONS_CSV = "detections.csv"
 CONFIG_COPY = "config.photos.yaml"
 # Fewer check points than this leave their ratio's interval too wide to tell anything (nu ~ 3 n / 3 per axis).
@@ -230,6 +248,48 @@ def adjust(config: PhotosConfig, base: Path, m: Measurements) -> Adjusted:
     return Adjusted(cal, photos, skipped, names, result)
 
 
+def twin(config: PhotosConfig, base: Path, m: Measurements, a: Adjusted, folder: Path, *,
+         show_progress: bool = True):  # fmt: skip
+    """Render the estimated network (imaging/render/twin.py) into folder/<photo>.png and measure and adjust the
+    renders as the photos were. Returns (the twin's Adjusted, "", {photo: overlay_image of its twin}) or (None,
+    why it was not rendered, {})."""
+    mi, choice = set_variant("auto")
+    if choice.variant == "scalar_rgb":
+        return None, "not rendered: the twin needs Mitsuba's llvm variant (libLLVM, scripts/setup.sh)", {}
+    tw, est, field = config.twin, a.cal.result.estimate, m.field
+    sensor = SensorConfig(blur_sigma_px=tw.blur_sigma_px)
+    face = board_image(config.test_field.board) if config.test_field.board is not None else None
+    layout = None if face is not None else plate_of_diameter(config.test_field.plates.target_diameter_m)
+    seeds = np.random.SeedSequence(tw.seed).spawn(len(a.photos))
+    entries, shown = [], {}
+    with runfolder.progress_bar("twin photos rendered", len(a.photos), show_progress) as advance:
+        for p, seed in zip(a.photos, seeds):
+            name = a.names.cameras[p.camera]
+            k, dist = opencv_intrinsics(est.intrinsics[p.camera])
+            pitch_um = config.cameras[name].pixel_pitch_um or TWIN_PITCH_UM
+            camera = CameraModel.from_opencv(k, dist, *m.sizes[name], pitch_um * 1e-3, name=name)
+            r, t = est.photo_pose(p.station, p.member)
+            trace_seed = int(seed.generate_state(1)[0])
+            if face is not None:
+                linear = render_board_photo(mi, face, camera, r, t, tw.spp, trace_seed)
+            else:
+                obj = field.world_m @ field.object_from_world.T
+                linear = render_plates_photo(mi, obj, field.ids, layout, camera, r, t, tw.spp, trace_seed)
+            image = apply_sensor(linear, sensor, np.random.default_rng(seed))
+            u8 = np.clip(np.rint(image / full_scale(sensor) * 255.0), 0, 255).astype(np.uint8)
+            out = folder / (Path(p.name).stem + ".png")
+            runfolder.write_bytes(out, cv2.imencode(".png", u8)[1].tobytes())
+            # absolute: the variant keeps the config's folder for its side files (points_csv, camera files)
+            entries.append(PhotoEntry(path=str(out.resolve()), camera=name, station=a.names.stations[p.station]))
+            shown[p.name] = overlay_image(u8.astype(np.float32) / 255.0)
+            advance(out.name)
+    variant = config.model_copy(update={"photos": tuple(entries), "twin": None})
+    try:
+        return adjust(variant, base, measure(variant, base, show_progress=False)), "", shown
+    except PipelineError as exc:  # the twin is a comparison: the real photos' results stand without it
+        return None, f"rendered, but its adjustment failed: {exc}", shown
+
+
 def run(config: PhotosConfig, base: Path, out: Path, overwrite: bool = False, *, show_progress: bool = True) -> Path:
     """`main` on a validated config whose paths are relative to `base` (a benchmark's variant of a config)."""
     runfolder.check_preparable(Path(out), overwrite)
@@ -240,7 +300,7 @@ def run(config: PhotosConfig, base: Path, out: Path, overwrite: bool = False, *,
     with runfolder.locked(run_dir):
         for name in OUTPUTS:  # an earlier run's results must not survive beside this run's detections
             (run_dir / name).unlink(missing_ok=True)
-        for old in (run_dir / runfolder.FIGURES_DIR).glob("photo_*.png"):
+        for old in [*(run_dir / runfolder.FIGURES_DIR).glob("photo_*.png"), *(run_dir / TWIN_DIR).glob("*.png")]:
             old.unlink()
         runfolder.write_text(run_dir / CONFIG_COPY, yaml.safe_dump(config.model_dump(mode="json"), sort_keys=False))
         runfolder.write_text(run_dir / runfolder.VERSIONS_JSON, json.dumps(runfolder.versions(), indent=2) + "\n")
@@ -259,8 +319,15 @@ def run(config: PhotosConfig, base: Path, out: Path, overwrite: bool = False, *,
         runfolder.write_csv(run_dir / "check_points.csv", check_rows(cal, field), exact=True)
         runfolder.write_csv(run_dir / "residuals.csv", residual_rows(cal, photos, field), exact=True)
         runfolder.write_text(run_dir / SUMMARY_JSON, json.dumps(a.summary, indent=2) + "\n")
+        twin_rows, twin_note, twin_shown = None, "", {}
+        if config.twin is not None:
+            at, twin_note, twin_shown = twin(config, base, m, a, run_dir / TWIN_DIR, show_progress=show_progress)
+            if at is not None:
+                runfolder.write_text(run_dir / TWIN_DIR / SUMMARY_JSON, json.dumps(at.summary, indent=2) + "\n")
+                twin_rows = comparison_rows(a.summary, at.summary)
+                runfolder.write_csv(run_dir / TWIN_CSV, twin_rows)
         md, html_text, figures = photos_report(config, cal, photos, a.skipped, field, names, a.summary, m.overlays,
-                                               m.refused)  # fmt: skip
+                                               m.refused, Twin(twin_rows, twin_note, twin_shown))  # fmt: skip
         for fname, data in figures.items():
             runfolder.write_bytes(run_dir / runfolder.FIGURES_DIR / fname, data)
         runfolder.write_text(run_dir / runfolder.REPORT_MD, md)

@@ -92,6 +92,12 @@ class Sheet:
         return [p for p in self.plates if p.page == page]
 
 
+def _repeated(ids) -> list[int]:
+    """The ids that occur more than once, ascending."""
+    seen: set[int] = set()
+    return sorted({i for i in ids if i in seen or seen.add(i)})
+
+
 def paper_size_mm(paper: str) -> tuple[float, float]:
     """(width, height) in mm of a paper name of PAPER_SIZES_MM, case-insensitive; portrait."""
     sizes = {name.lower(): size for name, size in PAPER_SIZES_MM.items()}
@@ -170,8 +176,7 @@ def _check_ids(layout: PlateLayout, ids: list[int]) -> None:
             f"ids: expected target ids 0..{available - 1} ({layout.marker_dictionary} has {available} codes), "
             f"found {bad[:5]}; fix: choose ids the dictionary has"
         )
-    seen: set[int] = set()
-    twice = sorted({i for i in ids if i in seen or seen.add(i)})
+    twice = _repeated(ids)
     if twice:
         raise ConfigError(
             f"ids: expected each target id once, found {twice[:5]} more than once; fix: list each id once (the "
@@ -318,8 +323,7 @@ def parse_ids(text: str) -> list[int]:
         if len(ids) + hi - lo + 1 > MAX_IDS:
             raise ConfigError(f"--ids: expected at most {MAX_IDS} ids, found more in {text!r}; fix: a shorter range")
         ids.extend(range(lo, hi + 1))
-    seen: set[int] = set()
-    twice = sorted({i for i in ids if i in seen or seen.add(i)})
+    twice = _repeated(ids)
     if twice:
         raise ConfigError(
             f"--ids: expected each id once, found {format_ids(twice)} more than once in {text!r}; fix: remove the "

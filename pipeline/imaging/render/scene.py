@@ -75,6 +75,24 @@ def sensor_fields(camera: CameraModel) -> dict:
     }
 
 
+def mesh(mi, name: str, vertices_mm: np.ndarray, faces: np.ndarray, uv: np.ndarray | None, props):
+    """A Mitsuba mesh of vertices (V, 3) in world mm, faces (F, 3) and optional texture coordinates (V, 2)."""
+    out = mi.Mesh(name, len(vertices_mm), len(faces), props=props, has_vertex_normals=False,
+                  has_vertex_texcoords=uv is not None)  # fmt: skip
+    params = mi.traverse(out)
+
+    # the buffers' own types: Dr.Jit arrays in JIT variants, dynamic scalar arrays in scalar_rgb
+    def put(key: str, values: np.ndarray, dtype) -> None:
+        params[key] = type(params[key])(np.ascontiguousarray(values, dtype=dtype).ravel())
+
+    put("vertex_positions", vertices_mm, np.float32)
+    put("faces", faces, np.uint32)
+    if uv is not None:
+        put("vertex_texcoords", uv, np.float32)
+    params.update()
+    return out
+
+
 class Scenes:
     """One Mitsuba scene of the test field per camera, re-aimed per exposure (the world origin moved to the
     station). After `aim`: `camera`, `world_from_cam` (3, 3) and `world_origin_mm` (3,) describe that exposure."""
@@ -90,21 +108,7 @@ class Scenes:
 
     # -- scene content, shared by every exposure
     def _mesh(self, name: str, vertices_mm: np.ndarray, faces: np.ndarray, uv: np.ndarray | None, props):
-        mi = self.mi
-        mesh = mi.Mesh(name, len(vertices_mm), len(faces), props=props, has_vertex_normals=False,
-                       has_vertex_texcoords=uv is not None)  # fmt: skip
-        params = mi.traverse(mesh)
-
-        # the buffers' own types: Dr.Jit arrays in JIT variants, dynamic scalar arrays in scalar_rgb
-        def put(key: str, values: np.ndarray, dtype) -> None:
-            params[key] = type(params[key])(np.ascontiguousarray(values, dtype=dtype).ravel())
-
-        put("vertex_positions", vertices_mm, np.float32)
-        put("faces", faces, np.uint32)
-        if uv is not None:
-            put("vertex_texcoords", uv, np.float32)
-        params.update()
-        return mesh
+        return mesh(self.mi, name, vertices_mm, faces, uv, props)
 
     def _quads(self, ab_min: np.ndarray, ab_max: np.ndarray, dy_m: float) -> tuple[np.ndarray, np.ndarray]:
         """World vertices (4N, 3) and faces (2N, 3) of one rectangle per target, facing the stations (+Y)."""

@@ -3,9 +3,9 @@
 # 07). The square size is not known, so lengths are in squares.
 name: real_stereo
 photos:
-  - glob: ../../shared/real/stereo_chessboard/left*.jpg
+  - glob: ../../../shared/real/stereo_chessboard/left*.jpg
     camera: left
-  - glob: ../../shared/real/stereo_chessboard/right*.jpg
+  - glob: ../../../shared/real/stereo_chessboard/right*.jpg
     camera: right
 cameras:
   left: {calibrate: true, free: [c, pp, k1, k2, k3, p1, p2]}
@@ -14,3 +14,4 @@ rig: {cameras: [left, right]}
 test_field:
   board: {type: chessboard, squares: [10, 7], square_m: 1.0}
 check_points: {share: 0.1}
+twin: {spp: 16, blur_sigma_px: 0.7, seed: 0}  # the estimated network rendered and measured again
