@@ -290,3 +290,21 @@ def test_circles_larger_than_opencv_default_blob_cap():
     det = detect_board(img, BoardSpec("circles", (4, 3), 1.0))
     assert np.array_equal(det.ids, np.arange(12)) and _rms(det, truth) < 0.05
     assert not cv2.findCirclesGrid(img, (4, 3))[0]
+
+
+@pytest.mark.skipif(not (REAL / "stereo_chessboard").is_dir(), reason="the real photographs are not at ../shared/real")
+def test_a_large_frame_finds_the_grid_on_a_copy_and_keeps_the_full_resolution_corners(monkeypatch):
+    """A frame beyond _FIND_MAX_SIDE_PX is searched on an area-averaged copy; the corners still come from the full
+    frame's cornerSubPix, equal to a search of the full frame to 1e-3 px."""
+    import pipeline.detect.boards as boards
+
+    grey = cv2.imread(str(REAL / "stereo_chessboard" / "left01.jpg"), cv2.IMREAD_GRAYSCALE)
+    big = np.clip(cv2.resize(grey.astype(np.float32), None, fx=3, fy=3, interpolation=cv2.INTER_CUBIC), 0, 255)
+    big = big.astype(np.uint8)
+    assert max(big.shape) > boards._FIND_MAX_SIDE_PX
+    spec = BoardSpec("chessboard", (10, 7), 1.0)
+    on_copy = detect_board(big, spec)
+    monkeypatch.setattr(boards, "_FIND_MAX_SIDE_PX", 10**6)
+    full = detect_board(big, spec)
+    assert len(on_copy.ids) == 54 and np.array_equal(on_copy.ids, full.ids)
+    assert np.abs(on_copy.uv_px - full.uv_px).max() < 1e-3

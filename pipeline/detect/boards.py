@@ -59,6 +59,9 @@ _SB_FLAGS = (
     cv2.CALIB_CB_NORMALIZE_IMAGE,
 )
 
+# Frames wider or taller than this are searched for the grid on an area-averaged copy of this size.
+_FIND_MAX_SIDE_PX = 1600
+
 
 @dataclass(frozen=True)
 class BoardSpec:
@@ -217,22 +220,29 @@ def _subpix(grey: np.ndarray, uv: np.ndarray, half: np.ndarray) -> np.ndarray:
     return out.reshape(-1, 2).astype(np.float64)
 
 
-def _detect_chessboard(grey: np.ndarray, spec: BoardSpec) -> BoardDetection:
-    nx, ny = _grid_shape(spec)
-    corners = None
+def _find_grid(grey: np.ndarray, nx: int, ny: int) -> np.ndarray | None:
+    """(nx ny, 2) corners of the grid (SB, then the classic detector), or None."""
     for flags in _SB_FLAGS:
         ok, c = cv2.findChessboardCornersSB(grey, (nx, ny), flags=flags)
         if ok:
-            corners = c
-            break
-    if corners is None:
-        ok, c = cv2.findChessboardCorners(
-            grey, (nx, ny), flags=cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE
-        )
-        if not ok:
-            return _empty(f"no chessboard of {nx} x {ny} inner corners found")
-        corners = c
-    uv = corners.reshape(-1, 2).astype(np.float64)
+            return c.reshape(-1, 2).astype(np.float64)
+    ok, c = cv2.findChessboardCorners(grey, (nx, ny), flags=cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE)
+    return c.reshape(-1, 2).astype(np.float64) if ok else None
+
+
+def _detect_chessboard(grey: np.ndarray, spec: BoardSpec) -> BoardDetection:
+    nx, ny = _grid_shape(spec)
+    # The grid is found on a copy at most _FIND_MAX_SIDE_PX wide (SB takes 8 s on an 11 MP frame, 0.2 s at
+    # 640 x 480); only its corners' positions come from the full frame, through cornerSubPix below.
+    scale = min(1.0, _FIND_MAX_SIDE_PX / max(grey.shape))
+    small = grey if scale == 1.0 else cv2.resize(grey, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
+    uv = _find_grid(small, nx, ny)
+    if uv is None and scale < 1.0:
+        uv = _find_grid(grey, nx, ny)  # a board too small to find on the copy
+        scale = 1.0
+    if uv is None:
+        return _empty(f"no chessboard of {nx} x {ny} inner corners found")
+    uv = (uv + 0.5) / scale - 0.5  # pixel centres at integers in both images
     # each corner's own window: one for the whole board is set by its far, foreshortened end
     g = uv.reshape(ny, nx, 2)
     dx, dy = np.linalg.norm(np.diff(g, axis=1), axis=2), np.linalg.norm(np.diff(g, axis=0), axis=2)
