@@ -184,3 +184,19 @@ def test_parse_ids():
     ]:
         with pytest.raises(ConfigError, match=re.escape(message)):
             parse_ids(text)
+
+
+def test_an_uncut_page_on_white_paper_is_detected(small):
+    """The printed page as it comes from the printer, plates on white paper (a light background the detector's
+    tone map once clipped to black): every plate found with its id, each centre where the sheet put it."""
+    _, layout, n = small
+    sheet = sheet_layout(layout, list(range(n)))
+    plates = sheet.on_page(0)
+    image = cv2.imdecode(np.frombuffer(page_png(layout, sheet, 0, dpi=DPI), np.uint8), cv2.IMREAD_GRAYSCALE)
+    image = image.astype(np.float32) / 255.0
+    assert np.median(image) > 0.9  # mostly white paper
+    found = detect_image(image, layout, n)
+    assert [d.target_id for d in found.detections] == [p.target_id for p in plates]
+    expected_px = page_px(np.array([p.centre_mm for p in plates]), DPI, image.shape[0])
+    got_px = np.array([[d.u_px, d.v_px] for d in found.detections])
+    assert np.abs(got_px - expected_px).max() < 0.25

@@ -93,12 +93,19 @@ def _to_gray(raw: np.ndarray, bgr: bool) -> np.ndarray:
 
 def tone_map_u8(image: np.ndarray) -> tuple[np.ndarray, float, float]:
     """(H, W) uint8 copy for ArUco: black level at the median (target images are mostly black background, so
-    the median is the background level and its noise is clipped symmetrically), white at the 90th percentile of
-    the bright pixels (robust to hot pixels and to images that are mostly background, as ROI renders).
+    the median is the background level and its noise is clipped symmetrically; in a mostly light image the median
+    of its dark pixels), white at the 90th percentile of the bright pixels (robust to hot pixels and to images
+    that are mostly background, as ROI renders).
     Returns (u8, black, white) in the image's units."""
     sub = image[::4, ::4] if image.size > 4_000_000 else image
     black = float(np.median(sub))
     top = float(np.percentile(sub, 99.99))
+    floor = float(np.percentile(sub, 0.01))
+    if black > floor + 0.5 * (top - floor):
+        # A mostly light image (plates on a white wall, a printed sheet): its median is the wall, not the black of
+        # the plates, and would clip every marker to black. The dark pixels' own level takes its place. Rendered
+        # fields are mostly black background and never come here.
+        black = float(np.percentile(sub[sub < floor + 0.5 * (top - floor)], 50.0))
     bright = sub[sub > black + 0.25 * (top - black)]
     white = float(np.percentile(bright, 90.0)) if bright.size else top
     if not white > black:
