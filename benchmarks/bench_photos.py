@@ -60,7 +60,8 @@ def _mrcal(views: dict, size, board, cam: dict, sigma_px: float, at_uv: np.ndarr
     if board.type == "circles" or not mrcal_available():
         return None
     problem = {
-        "image_width": size[0], "image_height": size[1], "lensmodel": "LENSMODEL_OPENCV5",
+        "image_width": size[0], "image_height": size[1],
+        "lensmodel": f"LENSMODEL_OPENCV{len(cam['distortion_coefficients'])}",
         "board": {"width": board.squares[0] - 1, "height": board.squares[1] - 1, "spacing": board.square_m},
         "views": [{"name": n, "ids": i.tolist(), "uv_px": uv.astype(float).tolist()}
                   for n, i, uv in zip(views.names, views.ids, views.uv_px)],

@@ -21,7 +21,7 @@ IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".exr", ".bmp")
 MAX_PHOTOS = 2000
 # The parameters a self-calibration may free, by the names a user writes; each maps to INTRINSICS of
 # adjustment/self_calibration.py.
-FREE_NAMES = ("c", "pp", "k1", "k2", "k3", "p1", "p2", "b1")
+FREE_NAMES = ("c", "pp", "k1", "k2", "k3", "p1", "p2", "b1", "k4", "k5", "k6")
 DEFAULT_FREE = ("c", "pp", "k1", "k2", "k3", "p1", "p2")
 _NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
 
@@ -51,7 +51,7 @@ class PhotoCamera(ConfigModel):
     distortion_coefficients, image_width, image_height); `block` is this project's camera block (config.md)."""
 
     calibrate: bool = False
-    free: tuple[Literal["c", "pp", "k1", "k2", "k3", "p1", "p2", "b1"], ...] = DEFAULT_FREE
+    free: tuple[Literal["c", "pp", "k1", "k2", "k3", "p1", "p2", "b1", "k4", "k5", "k6"], ...] = DEFAULT_FREE
     file: str | None = None
     block: CameraConfig | None = None
     pixel_pitch_um: float | None = Field(default=None, gt=0, le=1000)

@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from pipeline.adjustment.self_calibration import (
+    INTRINSICS,
     Estimate,
     Network,
     adjust_self_calibration,
@@ -275,4 +276,29 @@ def test_a_datum_defect_is_named():
     start = Estimate(theta[None], np.array([v[0] for v in views]), np.array([v[1] for v in views]),
                      np.zeros((1, 3)), np.zeros((1, 3)), pts + 0.001)  # fmt: skip
     with pytest.raises(AdjustmentError, match="cannot separate"):
-        adjust_self_calibration(net, start, np.zeros((1, 9), bool))
+        adjust_self_calibration(net, start, np.zeros((1, len(INTRINSICS)), bool))
+
+
+def test_a_wide_angle_lens_with_the_rational_model_matches_opencv():
+    """A wide-angle camera with OpenCV's rational terms (k4-k6): freeing them reaches cv2.calibrateCamera's
+    CALIB_RATIONAL_MODEL minimum on the same points (1e-3 of a sigma, the RMS to 1e-6), and sigma0_hat is the drawn
+    noise (10 %: its SE is 2 % at this redundancy)."""
+    k = np.array([[520.0, 0, 642.0], [0, 520.0, 358.0], [0, 0, 1]])
+    dist = np.array([0.9, 0.25, 0.0008, -0.0005, 0.002, 1.25, 0.55, 0.03])
+    rng = np.random.default_rng(71)
+    ids, pts = _board(nx=15, ny=10, step=0.025)
+    views = _views(rng, pts, (k, dist), SIZES["wide"], 12, 0.32, tilt_deg=45)
+    photos = _photos(rng, views, 0.15)
+    field = board_field(ids, pts)
+    rational = _calibrate(field, photos, SIZES["wide"], names=FREE + ["k4", "k5", "k6"])
+    obj = [pts[p.ids].astype(np.float32) for p in photos]
+    img = [p.uv_px.astype(np.float32) for p in photos]
+    flags = cv2.CALIB_FIX_ASPECT_RATIO | cv2.CALIB_RATIONAL_MODEL
+    rms, k_cv, d_cv, *_ = cv2.calibrateCamera(obj, img, SIZES["wide"], None, None, flags=flags)
+    theta, sigma = rational.result.estimate.intrinsics[0], np.sqrt(np.diag(rational.result.intrinsics_cov(0)))
+    ocv = intrinsics_from_opencv(k_cv, d_cv)
+    free = sigma > 0
+    assert np.all(np.abs(theta - ocv)[free] < 1e-3 * sigma[free] + 1e-9 * np.abs(theta[free]))
+    res = rational.result.residuals_px
+    assert np.sqrt(np.mean(np.sum(res**2, axis=1))) == pytest.approx(rms, rel=1e-6)
+    assert rational.result.sigma0_hat == pytest.approx(0.15, rel=0.1)

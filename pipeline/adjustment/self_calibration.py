@@ -6,9 +6,11 @@ Frames: the right-handed world of OpenCV (a board's own frame, or `frames.WORLD_
 surveyed field); poses are OpenCV's (rvec, tvec), cam_cv = R(rvec) P_world + tvec.
 
 Interior orientation per camera, `INTRINSICS`: c_px (principal distance in pixels, = fy), cx_px, cy_px (principal
-point, OpenCV pixels), k1 k2 p1 p2 k3 (Brown–Conrady in OpenCV's normalised coordinates) and b1 (affinity: fx =
-c_px (1 + b1)). `camera.model.CameraModel.from_opencv` turns them into this package's camera model; b2 (a skew)
-is not adjusted, because OpenCV's projection, whose Jacobians this module uses, has none.
+point, OpenCV pixels), k1 k2 p1 p2 k3 (Brown–Conrady in OpenCV's normalised coordinates), b1 (affinity: fx =
+c_px (1 + b1)) and k4 k5 k6 (OpenCV's rational model: the radial factor's denominator, for wide-angle lenses).
+`camera.model.CameraModel.from_opencv` turns them into this package's camera model when k4-k6 are zero (it has no
+rational terms); b2 (a skew) is not adjusted, because OpenCV's projection, whose Jacobians this module uses, has
+none.
 
 Rig: photo p is member k of station s. Member 0 is the station's own pose; member k > 0 sits at a relative pose
 (r_k, t_k), the same at every station: R_p = R_k R_s, t_p = R_k t_s + t_k (cv2.composeRT, which gives the chain
@@ -33,7 +35,7 @@ from scipy import linalg, sparse
 
 from ..errors import AdjustmentError
 
-INTRINSICS = ("c_px", "cx_px", "cy_px", "k1", "k2", "p1", "p2", "k3", "b1")
+INTRINSICS = ("c_px", "cx_px", "cy_px", "k1", "k2", "p1", "p2", "k3", "b1", "k4", "k5", "k6")
 N_INTRINSICS = len(INTRINSICS)
 # A dense normal matrix of this order takes 200 MB and a few seconds to factor on two cores: beyond it the network
 # is a mapping job, not a calibration, and wants a sparse (Schur) solver.
@@ -47,19 +49,26 @@ _LAMBDA_CONVERGED = 1e-3
 
 
 def opencv_intrinsics(theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(9,) INTRINSICS -> (K (3, 3), dist (5,) k1 k2 p1 p2 k3) in OpenCV's convention."""
-    c, cx, cy, k1, k2, p1, p2, k3, b1 = theta
+    """(12,) INTRINSICS -> (K (3, 3), dist (8,) k1 k2 p1 p2 k3 k4 k5 k6) in OpenCV's convention (with k4-k6 zero,
+    the rational model is the 5-coefficient one exactly)."""
+    c, cx, cy, k1, k2, p1, p2, k3, b1, k4, k5, k6 = theta
     k = np.array([[c * (1.0 + b1), 0.0, cx], [0.0, c, cy], [0.0, 0.0, 1.0]])
-    return k, np.array([k1, k2, p1, p2, k3])
+    return k, np.array([k1, k2, p1, p2, k3, k4, k5, k6])
+
+
+def short_dist(dist: np.ndarray) -> np.ndarray:
+    """OpenCV's distortion vector as short as it is exact: 5 coefficients without rational terms, else 8."""
+    d = np.asarray(dist, dtype=float).ravel()
+    return d[:5] if not np.any(d[5:8]) else d[:8]
 
 
 def intrinsics_from_opencv(k_matrix: np.ndarray, dist) -> np.ndarray:
-    """Inverse of `opencv_intrinsics`: K (3, 3) without skew, dist (>= 5 or fewer, zero-padded) -> (9,)."""
-    d = np.zeros(5)
-    given = np.asarray(dist, dtype=float).ravel()[:5]
+    """Inverse of `opencv_intrinsics`: K (3, 3) without skew, dist (up to 8 coefficients, zero-padded) -> (12,)."""
+    d = np.zeros(8)
+    given = np.asarray(dist, dtype=float).ravel()[:8]
     d[: given.size] = given
     fx, fy = k_matrix[0, 0], k_matrix[1, 1]
-    return np.array([fy, k_matrix[0, 2], k_matrix[1, 2], d[0], d[1], d[2], d[3], d[4], fx / fy - 1.0])
+    return np.array([fy, k_matrix[0, 2], k_matrix[1, 2], *d[:5], fx / fy - 1.0, *d[5:8]])
 
 
 @dataclass(frozen=True)
@@ -108,7 +117,7 @@ class Network:
 
 @dataclass(frozen=True)
 class Estimate:
-    """Values of every unknown. intrinsics: (C, 9) INTRINSICS; station_rvec, station_tvec: (S, 3);
+    """Values of every unknown. intrinsics: (C, 12) INTRINSICS; station_rvec, station_tvec: (S, 3);
     member_rvec, member_tvec: (K, 3) with member 0 the identity; points_m: (N, 3)."""
 
     intrinsics: np.ndarray
@@ -131,7 +140,7 @@ class Estimate:
 class Layout:
     """Where each unknown sits in the parameter vector: index arrays of -1 (not adjusted) or the column."""
 
-    intrinsics: np.ndarray  # (C, 9)
+    intrinsics: np.ndarray  # (C, 12)
     station: np.ndarray  # (S, 6) rvec then tvec
     member: np.ndarray  # (K, 6); row 0 all -1
     points: np.ndarray  # (N, 3)
@@ -187,7 +196,7 @@ class SelfCalibration:
         return out
 
     def intrinsics_cov(self, camera: int) -> np.ndarray:
-        """(9, 9) covariance of a camera's INTRINSICS (zero where fixed)."""
+        """(12, 12) covariance of a camera's INTRINSICS (zero where fixed)."""
         return self.block(self.layout.intrinsics[camera])
 
     def point_cov_m2(self, point: int) -> np.ndarray:
@@ -213,6 +222,17 @@ def _pose_jacobians(est: Estimate, station: int, member: int):
     return r.ravel(), t.ravel(), d_station, d_member
 
 
+def intrinsics_columns(jac: np.ndarray, theta: np.ndarray) -> np.ndarray:
+    """(n, 2, 12) d uv / d INTRINSICS from cv2.projectPoints' Jacobian (n, 2, 18) with an 8-coefficient dist: its
+    columns are rvec, tvec, fx, fy, cx, cy, k1 k2 p1 p2 k3 k4 k5 k6, and fx = c (1 + b1), fy = c."""
+    j_fx, j_fy = jac[:, :, 6], jac[:, :, 7]
+    return np.concatenate(
+        [(j_fx * (1.0 + theta[8]) + j_fy)[..., None], jac[:, :, 8:10], jac[:, :, 10:15], (j_fx * theta[0])[..., None],
+         jac[:, :, 15:18]],
+        axis=2,
+    )  # fmt: skip
+
+
 def projection_blocks(est: Estimate, lay: Layout, station: int, member: int, camera: int, points_m: np.ndarray):
     """The images of world points (n, 3) in the photo that is `member` at `station`, taken with `camera`, and
     their Jacobian in blocks: (uv (n, 2), [(block (n, 2, q), columns (q,))] over the photo's pose, the rig member
@@ -225,18 +245,7 @@ def projection_blocks(est: Estimate, lay: Layout, station: int, member: int, cam
     blocks = [(j_rt @ d_station, lay.station[station])]
     if d_member is not None:
         blocks.append((j_rt @ d_member, lay.member[member]))
-    theta = est.intrinsics[camera]
-    j_fx, j_fy = jac[:, :, 6], jac[:, :, 7]
-    j_int = np.concatenate(
-        [
-            (j_fx * (1.0 + theta[8]) + j_fy)[:, :, None],
-            jac[:, :, 8:10],
-            jac[:, :, 10:15],
-            (j_fx * theta[0])[:, :, None],
-        ],
-        axis=2,
-    )
-    blocks.append((j_int, lay.intrinsics[camera]))
+    blocks.append((intrinsics_columns(jac, est.intrinsics[camera]), lay.intrinsics[camera]))
     j_pt = jac[:, :, 3:6] @ cv2.Rodrigues(r)[0]  # d cam / d P = R
     return uv.reshape(-1, 2), blocks, j_pt
 
@@ -329,7 +338,7 @@ def _check(net: Network, start: Estimate, free: np.ndarray, lay: Layout) -> int:
 def adjust_self_calibration(
     net: Network, start: Estimate, free_intrinsics: np.ndarray, *, max_iterations: int = 100, tol: float = 1e-5
 ) -> SelfCalibration:
-    """Adjust the network from `start`; free_intrinsics (C, 9) bool says which INTRINSICS each camera adjusts.
+    """Adjust the network from `start`; free_intrinsics (C, 12) bool says which INTRINSICS each camera adjusts.
 
     Raises AdjustmentError for too few observations, a singular normal matrix (a datum defect, or parameters
     the photos cannot separate, named in the message) and a solve that does not converge.
@@ -456,4 +465,5 @@ __all__ = [
     "adjust_self_calibration",
     "intrinsics_from_opencv",
     "opencv_intrinsics",
+    "short_dist",
 ]

@@ -30,7 +30,8 @@ from ..errors import AdjustmentError
 from .field import PhotoPoints, TestField
 
 # The config's names of the free parameters, as INTRINSICS positions.
-FREE_COLUMNS = {"c": (0,), "pp": (1, 2), "k1": (3,), "k2": (4,), "p1": (5,), "p2": (6,), "k3": (7,), "b1": (8,)}
+FREE_COLUMNS = {"c": (0,), "pp": (1, 2), "k1": (3,), "k2": (4,), "p1": (5,), "p2": (6,), "k3": (7,), "b1": (8,),
+                "k4": (9,), "k5": (10,), "k6": (11,)}  # fmt: skip
 # More rejections than this share of the image points say the model (or the board's geometry), not the points, is
 # wrong: the rejection stops there and the report shows the residuals as they are.
 MAX_REJECTED_SHARE = 0.05
@@ -40,7 +41,7 @@ VARIANCE_COMPONENT_ITERATIONS, VARIANCE_COMPONENT_TOL = 10, 1e-3
 
 
 def free_mask(names) -> np.ndarray:
-    """(9,) bool over INTRINSICS from the config's names (c, pp, k1, k2, k3, p1, p2, b1)."""
+    """(12,) bool over INTRINSICS from the config's names (c, pp, k1, k2, k3, p1, p2, b1, k4, k5, k6)."""
     mask = np.zeros(len(INTRINSICS), dtype=bool)
     for n in names:
         mask[list(FREE_COLUMNS[n])] = True
@@ -173,7 +174,7 @@ def calibrate(
     min_points: int,
 ) -> Calibration:
     """Adjust, then drop the image point with the largest standardized residual above rejection_k and adjust
-    again, until none is above it (or MAX_REJECTED_SHARE went). free: (C, 9) bool. sigma_px: the a-priori sigma
+    again, until none is above it (or MAX_REJECTED_SHARE went). free: (C, 12) bool. sigma_px: the a-priori sigma
     of an image coordinate for the variance test (None: not tested; the image sigma is then estimated from the
     image residuals when the control is weighted, and 1 px otherwise, which only scales sigma0_hat)."""
     net, field_points, is_check = build_network(field, photos, 1.0 if sigma_px is None else sigma_px)

@@ -53,11 +53,12 @@ class OpenCVCamera:
     sigma: np.ndarray
 
 
-def opencv_camera(views: Views, size: tuple[int, int], fix_aspect: bool) -> OpenCVCamera:
-    """cv2.calibrateCameraExtended from OpenCV's own start (initCameraMatrix2D, a planar board)."""
-    flags = cv2.CALIB_FIX_ASPECT_RATIO if fix_aspect else 0
+def opencv_camera(views: Views, size: tuple[int, int], fix_aspect: bool, rational: bool = False) -> OpenCVCamera:
+    """cv2.calibrateCameraExtended from OpenCV's own start (initCameraMatrix2D, a planar board); rational: the
+    8-coefficient model (CALIB_RATIONAL_MODEL)."""
+    flags = (cv2.CALIB_FIX_ASPECT_RATIO if fix_aspect else 0) | (cv2.CALIB_RATIONAL_MODEL if rational else 0)
     k0 = cv2.initCameraMatrix2D(views.object_m, views.uv_px, size)
-    out = cv2.calibrateCameraExtended(views.object_m, views.uv_px, size, k0, np.zeros(5),
+    out = cv2.calibrateCameraExtended(views.object_m, views.uv_px, size, k0, np.zeros(8 if rational else 5),
                                       flags=flags | cv2.CALIB_USE_INTRINSIC_GUESS)  # fmt: skip
     rms, k, dist, _, _, sd = out[:6]
     return OpenCVCamera(float(rms), k, dist.ravel(), sd.ravel())

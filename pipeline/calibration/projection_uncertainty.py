@@ -14,19 +14,20 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from ..adjustment.self_calibration import Network, SelfCalibration, opencv_intrinsics, projection_blocks
+from ..adjustment.self_calibration import (
+    Network,
+    SelfCalibration,
+    intrinsics_columns,
+    opencv_intrinsics,
+    projection_blocks,
+)
 
 
 def intrinsics_jacobian(theta: np.ndarray, points_cam: np.ndarray) -> np.ndarray:
-    """(N, 2, 9) d(pixel) / d(INTRINSICS) of camera-frame points (N, 3) (OpenCV's frame) with theta (9,)."""
+    """(N, 2, 12) d(pixel) / d(INTRINSICS) of camera-frame points (N, 3) (OpenCV's frame) with theta (12,)."""
     k, dist = opencv_intrinsics(theta)
     _, jac = cv2.projectPoints(points_cam.astype(np.float64), np.zeros(3), np.zeros(3), k, dist)
-    jac = jac.reshape(len(points_cam), 2, -1)
-    c, b1 = theta[0], theta[8]
-    j_fx, j_fy = jac[:, :, 6], jac[:, :, 7]
-    return np.concatenate(
-        [(j_fx * (1 + b1) + j_fy)[..., None], jac[:, :, 8:10], jac[:, :, 10:15], (j_fx * c)[..., None]], axis=2
-    )
+    return intrinsics_columns(jac.reshape(len(points_cam), 2, -1), theta)
 
 
 def camera_points(theta: np.ndarray, uv_px: np.ndarray, distance: float | None) -> np.ndarray:
@@ -42,7 +43,7 @@ def projection_uncertainty_px(
     theta: np.ndarray, cov: np.ndarray, uv_px: np.ndarray, distance: float | None
 ) -> tuple[np.ndarray, np.ndarray]:
     """(worst (N,), rms (N,)) in pixels at uv_px (N, 2): sqrt of the larger eigenvalue and sqrt(trace / 2) of
-    J cov J^T, cov (9, 9) the INTRINSICS covariance (zero rows for fixed parameters)."""
+    J cov J^T, cov (12, 12) the INTRINSICS covariance (zero rows for fixed parameters)."""
     jac = intrinsics_jacobian(theta, camera_points(theta, uv_px, distance))
     return _worst_rms(jac @ cov @ jac.transpose(0, 2, 1))
 

@@ -46,7 +46,7 @@ def _dlt_camera(world_m: np.ndarray, uv_px: np.ndarray) -> np.ndarray | None:
 
 
 def camera_start(field: TestField, photos: list[PhotoPoints], size_px: tuple[int, int]) -> np.ndarray:
-    """(9,) INTRINSICS start of a camera to calibrate from its photos (image size (W, H)): OpenCV's closed form
+    """(12,) INTRINSICS start of a camera to calibrate from its photos (image size (W, H)): OpenCV's closed form
     for a planar field, the median of the photos' DLT cameras for a 3D one; no distortion, principal point at the
     image centre (both are well inside the bundle's convergence radius for a photographic lens)."""
     w, h = size_px
@@ -68,11 +68,11 @@ def camera_start(field: TestField, photos: list[PhotoPoints], size_px: tuple[int
         c = float(np.median(cs))
     if not np.isfinite(c) or c <= 0:
         raise AdjustmentError(f"calibration start: the principal distance came out {c}; fix: give a camera block")
-    return np.array([c, centre[0], centre[1], 0, 0, 0, 0, 0, 0.0])
+    return np.array([c, centre[0], centre[1], 0, 0, 0, 0, 0, 0, 0, 0, 0.0])
 
 
 def resection(field: TestField, photo: PhotoPoints, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(rvec (3,), tvec (3,)) of one photo from its points with the camera (9,) INTRINSICS held (cv2.solvePnP,
+    """(rvec (3,), tvec (3,)) of one photo from its points with the camera (12,) INTRINSICS held (cv2.solvePnP,
     then its Levenberg–Marquardt refinement)."""
     k, dist = opencv_intrinsics(theta)
     obj = field.world_m[photo.ids].astype(np.float64)
@@ -97,7 +97,7 @@ def _mean_rotation(rvecs: list[np.ndarray]) -> np.ndarray:
 def network_start(
     field: TestField, photos: list[PhotoPoints], intrinsics: np.ndarray, n_stations: int, n_members: int
 ) -> Estimate:
-    """Start values of every unknown: intrinsics (C, 9) as given; photos resected one by one; a rig member's
+    """Start values of every unknown: intrinsics (C, 12) as given; photos resected one by one; a rig member's
     relative pose the mean over the stations that have both it and the reference; each station's pose from its
     reference photo, or from another member's through its relative pose."""
     poses = {(p.station, p.member): resection(field, p, intrinsics[p.camera]) for p in photos}

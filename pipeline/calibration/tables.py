@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from ..adjustment.self_calibration import INTRINSICS, opencv_intrinsics
+from ..adjustment.self_calibration import INTRINSICS, opencv_intrinsics, short_dist
 from ..camera.frames import pose_from_opencv, rotation_deg_from
 from .calibrate import Calibration
 from .field import PhotoPoints, TestField
@@ -167,10 +167,10 @@ def camera_summary(cal: Calibration, camera: int) -> dict:
         np.fill_diagonal(corr, 0)
         i, j = np.unravel_index(int(np.argmax(np.abs(corr))), corr.shape)
         out["max_correlation"] = {"between": [INTRINSICS[idx[i]], INTRINSICS[idx[j]]], "r": float(corr[i, j])}
-    out["covariance"] = cov.tolist()  # (9, 9) over INTRINSICS, zero rows and columns for fixed ones
+    out["covariance"] = cov.tolist()  # (12, 12) over INTRINSICS, zero rows and columns for fixed ones
     k, dist = opencv_intrinsics(theta)
     out["camera_matrix"] = k.tolist()
-    out["distortion_coefficients"] = dist.tolist()
+    out["distortion_coefficients"] = short_dist(dist).tolist()
     return out
 
 

@@ -29,8 +29,8 @@ def comparison_rows(real: dict, twin: dict) -> list[dict]:
         other = twin["cameras"].get(name)
         if other is None:
             continue
-        for key in ("c_px", "cx_px", "cy_px", "k1", "k2", "p1", "p2", "k3"):
-            if key in cam.get("free", []):
+        for key in cam.get("free", []):
+            if key in other:
                 rows.append(_row(f"{name} {key}", cam[key], other[key], "px" if key.endswith("_px") else "",
                                  other.get(f"sigma_{key}")))  # fmt: skip
     for r, t in zip(real.get("rig", []), twin.get("rig", [])):

@@ -17,7 +17,7 @@ from .figures import AXES, plt, png_bytes
 from .html import markdown_to_html
 from .markdown import CONSISTENT, significant, verdict_class
 
-_UNITS = {"c_px": "px", "cx_px": "px", "cy_px": "px", "b1": "", "k1": "", "k2": "", "k3": "", "p1": "", "p2": ""}
+_UNITS = {"c_px": "px", "cx_px": "px", "cy_px": "px"}  # the others are dimensionless
 SMALL_WIDTH_PX = 640  # each overlay photo: a few dozen photos stay a page of ~100 kB images each
 
 
@@ -188,7 +188,7 @@ def photos_report(config, cal, photos, skipped, field, names, result: dict, over
         md += [f"### {name}", "", "| parameter | value | σ |", "|---|---|---|"]
         for p in INTRINSICS:
             s = cam.get(f"sigma_{p}")
-            md.append(f"| {p} | {cam[p]:.6g} {_UNITS[p]} | {'fixed' if s is None else f'{s:.3g}'} |")
+            md.append(f"| {p} | {cam[p]:.6g} {_UNITS.get(p, '')} | {'fixed' if s is None else f'{s:.3g}'} |")
         if "c_mm" in cam:
             md.append(f"| c | {cam['c_mm']:.4f} mm | |")
         if "max_correlation" in cam:

@@ -20,7 +20,7 @@ import numpy as np
 import yaml
 
 from .. import runfolder
-from ..adjustment.self_calibration import intrinsics_from_opencv, opencv_intrinsics
+from ..adjustment.self_calibration import INTRINSICS, intrinsics_from_opencv, opencv_intrinsics, short_dist
 from ..calibration.calibrate import Calibration, calibrate, free_mask
 from ..calibration.field import PhotoPoints, TestField, board_field, parse_points_csv, spread_subset
 from ..calibration.measure import board_field_points, measure_board, measure_plates
@@ -88,7 +88,7 @@ def _field(config: PhotosConfig, base: Path) -> TestField:
 
 
 def _start_camera(name: str, spec, base: Path, size: tuple[int, int]) -> tuple[np.ndarray | None, float | None]:
-    """(INTRINSICS start (9,) or None to take them from the images, pixel pitch in mm or None)."""
+    """(INTRINSICS start (12,) or None to take them from the images, pixel pitch in mm or None)."""
     pitch = None if spec.pixel_pitch_um is None else spec.pixel_pitch_um * 1e-3
     if spec.block is not None:
         model = CameraModel.of(spec.block)
@@ -107,10 +107,11 @@ def _start_camera(name: str, spec, base: Path, size: tuple[int, int]) -> tuple[n
                 f"camera {name}: expected {path.name} for {size[0]} x {size[1]} px photos, found it for "
                 f"{file_size[0]} x {file_size[1]}; fix: use the camera file of these photos"
             )
-        if np.any(dist[5:] != 0):
+        if np.any(dist[8:] != 0):
             raise ConfigError(
-                f"camera {name}: expected k1 k2 p1 p2 k3 only, found {dist.size} distortion coefficients with "
-                "nonzero terms beyond k3; fix: calibrate with the 5-coefficient model (or calibrate: true)"
+                f"camera {name}: expected k1 k2 p1 p2 k3 [k4 k5 k6], found {dist.size} distortion coefficients with "
+                "nonzero thin-prism or tilt terms; fix: calibrate with the 5- or 8-coefficient model (or calibrate: "
+                "true)"
             )
         return intrinsics_from_opencv(k, dist), pitch
     return None, pitch
@@ -236,7 +237,7 @@ def adjust(config: PhotosConfig, base: Path, m: Measurements) -> Adjusted:
             )
         theta, pitches[name] = _start_camera(name, spec, base, sizes[name])
         intrinsics.append(camera_start(field, mine, sizes[name]) if theta is None else theta)
-        free.append(free_mask(spec.free) if spec.calibrate else np.zeros(9, dtype=bool))
+        free.append(free_mask(spec.free) if spec.calibrate else np.zeros(len(INTRINSICS), dtype=bool))
     intrinsics, free = np.array(intrinsics), np.array(free)
     start = network_start(field, photos, intrinsics, len(names.stations), 1 if names.rig is None else len(names.rig))
     cal = calibrate(field, photos, start, free, sigma_px=config.image_sigma_px, rejection_k=config.rejection_k,
@@ -257,6 +258,10 @@ def twin(config: PhotosConfig, base: Path, m: Measurements, a: Adjusted, folder:
     if choice.variant == "scalar_rgb":
         return None, "not rendered: the twin needs Mitsuba's llvm variant (libLLVM, scripts/setup.sh)", {}
     tw, est, field = config.twin, a.cal.result.estimate, m.field
+    rational = [n for c, n in enumerate(a.names.cameras) if np.any(est.intrinsics[c][9:12])]
+    if rational:
+        return None, (f"not rendered: camera {', '.join(rational)} uses OpenCV's rational model (k4-k6), which the "
+                      "renderer's camera model does not have"), {}  # fmt: skip
     sensor = SensorConfig(blur_sigma_px=tw.blur_sigma_px)
     face = board_image(config.test_field.board) if config.test_field.board is not None else None
     layout = None if face is not None else plate_of_diameter(config.test_field.plates.target_diameter_m)
@@ -340,6 +345,7 @@ def _write_cameras(run_dir: Path, cal, names: Names, sizes: dict, result: dict) 
     several, and rig_<name>.yaml per rig member (R, T, as cv2.stereoCalibrate returns them)."""
     for c, name in enumerate(names.cameras):
         k, dist = opencv_intrinsics(cal.result.estimate.intrinsics[c])
+        dist = short_dist(dist)
         mine = cal.network.camera_of_photo[cal.network.photo] == c
         rms = float(np.sqrt(np.mean(np.sum(cal.result.residuals_px[mine] ** 2, axis=1))))
         text = camera_yaml_text(k, dist, *sizes[name], reprojection_rms_px=rms, camera_name=name)
