@@ -15,7 +15,7 @@ from ..calibration.diagnostics import diagnostics
 from .detections_overlay import downsample
 from .figures import AXES, plt, png_bytes
 from .html import markdown_to_html
-from .markdown import CONSISTENT, significant, verdict_class
+from .markdown import CONSISTENT, length_unit, significant, verdict_class
 
 _UNITS = {"c_px": "px", "cx_px": "px", "cy_px": "px"}  # the others are dimensionless
 SMALL_WIDTH_PX = 640  # each overlay photo: a few dozen photos stay a page of ~100 kB images each
@@ -201,16 +201,18 @@ def photos_report(config, cal, photos, skipped, field, names, result: dict, over
                f"{rig['sigma_rotation_deg']:.2g}°.", ""]  # fmt: skip
     if ck is not None:
         figures["check_points.png"] = _check_figure(cal)
+        unit, factor = length_unit(np.concatenate([ck.rmse_m, ck.predicted_m]) * 1e3)
         md += [
             "## Check points {#check-points}",
             "",
-            "| axis | RMSE (m) | predicted (m) | ratio | 95 % interval | ν | p |",
+            f"| axis | RMSE ({unit}) | predicted ({unit}) | ratio | 95 % interval | ν | p |",
             "|---|---|---|---|---|---|---|",
         ]
         for a in range(3):
+            rmse, pred = (significant(v * 1e3 * factor) for v in (ck.rmse_m[a], ck.predicted_m[a]))
             md.append(
-                f"| {AXES[a]} | {significant(ck.rmse_m[a])} | {significant(ck.predicted_m[a])} | {ck.ratio[a]:.2f} | "
-                f"{ck.lo[a]:.2f}–{ck.hi[a]:.2f} | {ck.nu[a]:.1f} | {ck.p[a]:.3g} |"
+                f"| {AXES[a]} | {rmse} | {pred} | {ck.ratio[a]:.2f} | {ck.lo[a]:.2f}–{ck.hi[a]:.2f} | {ck.nu[a]:.1f} | "
+                f"{ck.p[a]:.3g} |"
             )
         md += ["", "![Check-point RMSE over its prediction per axis](figures/check_points.png){#fig-check-points}", ""]
         if not ck.inside.all():
