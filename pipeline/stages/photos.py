@@ -18,6 +18,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 import yaml
+from threadpoolctl import threadpool_limits
 
 from .. import runfolder
 from ..adjustment.self_calibration import INTRINSICS, intrinsics_from_opencv, opencv_intrinsics, short_dist
@@ -316,7 +317,9 @@ def run(config: PhotosConfig, base: Path, out: Path, overwrite: bool = False, *,
             for p in m.measured for i, (u, v) in zip(p.ids, p.uv_px)
         ]  # fmt: skip
         runfolder.write_csv(run_dir / DETECTIONS_CSV, rows, exact=True)
-        a = adjust(config, base, m)
+        # one BLAS thread: a multi-threaded reduction sums in another order and changes the files' last digits
+        with threadpool_limits(limits=1, user_api="blas"):
+            a = adjust(config, base, m)
         cal, photos, names = a.cal, a.photos, a.names
         _write_cameras(run_dir, cal, names, m.sizes, a.summary)
         runfolder.write_csv(run_dir / "orientations.csv", orientation_rows(cal, photos, field, names), exact=True)
@@ -326,7 +329,8 @@ def run(config: PhotosConfig, base: Path, out: Path, overwrite: bool = False, *,
         runfolder.write_text(run_dir / SUMMARY_JSON, json.dumps(a.summary, indent=2) + "\n")
         twin_rows, twin_note, twin_shown = None, "", {}
         if config.twin is not None:
-            at, twin_note, twin_shown = twin(config, base, m, a, run_dir / TWIN_DIR, show_progress=show_progress)
+            with threadpool_limits(limits=1, user_api="blas"):
+                at, twin_note, twin_shown = twin(config, base, m, a, run_dir / TWIN_DIR, show_progress=show_progress)
             if at is not None:
                 runfolder.write_text(run_dir / TWIN_DIR / SUMMARY_JSON, json.dumps(at.summary, indent=2) + "\n")
                 twin_rows = comparison_rows(a.summary, at.summary)
