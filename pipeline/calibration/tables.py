@@ -18,6 +18,10 @@ from ..camera.frames import pose_from_opencv, rotation_deg_from
 from .calibrate import Calibration
 from .field import PhotoPoints, TestField
 
+# Correlations the report lists: above this two parameters are separated mainly by the network's geometry, and a
+# change of the photos' layout moves one into the other.
+STRONG_CORRELATION = 0.9
+
 
 @dataclass(frozen=True)
 class Names:
@@ -167,6 +171,12 @@ def camera_summary(cal: Calibration, camera: int) -> dict:
         np.fill_diagonal(corr, 0)
         i, j = np.unravel_index(int(np.argmax(np.abs(corr))), corr.shape)
         out["max_correlation"] = {"between": [INTRINSICS[idx[i]], INTRINSICS[idx[j]]], "r": float(corr[i, j])}
+        names = [INTRINSICS[k] for k in idx]
+        out["correlation"] = {"parameters": names, "r": (corr + np.eye(len(idx))).tolist()}
+        upper = sorted(((abs(corr[a, b]), a, b) for a in range(len(idx)) for b in range(a + 1, len(idx))), reverse=True)
+        out["strong_correlations"] = [
+            {"between": [names[a], names[b]], "r": float(corr[a, b])} for r, a, b in upper if r >= STRONG_CORRELATION
+        ]
     out["covariance"] = cov.tolist()  # (12, 12) over INTRINSICS, zero rows and columns for fixed ones
     k, dist = opencv_intrinsics(theta)
     out["camera_matrix"] = k.tolist()

@@ -193,7 +193,11 @@ def photos_report(config, cal, photos, skipped, field, names, result: dict, over
             md.append(f"| c | {cam['c_mm']:.4f} mm | |")
         if "max_correlation" in cam:
             mc = cam["max_correlation"]
-            md += ["", f"Largest correlation: {mc['between'][0]}–{mc['between'][1]} r = {mc['r']:+.3f}."]
+            strong = cam.get("strong_correlations", [])
+            listed = ", ".join(f"{c['between'][0]}–{c['between'][1]} {c['r']:+.3f}" for c in strong)
+            tail = f"; |r| ≥ 0.9: {listed}." if strong else "."
+            md += ["", f"Largest correlation: {mc['between'][0]}–{mc['between'][1]} r = {mc['r']:+.3f}{tail} The full "
+                   "matrix is in summary.json."]  # fmt: skip
         md.append("")
     for rig in result["rig"]:
         md += [f"Rig: {rig['camera']} relative to {rig['reference']}: baseline {rig['baseline']:.5g} ± "
