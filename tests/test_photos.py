@@ -228,3 +228,48 @@ def test_the_twin_recovers_its_own_network(stereo_run):
     z = [float(r["twin_minus_real_sigma"]) for r in rows if r["twin_minus_real_sigma"]]
     assert len(z) >= 16 and max(abs(v) for v in z) < 4, z
     assert 'id="twin"' in (stereo_run / "report.html").read_text()
+
+
+def test_a_rendered_circle_grid_from_a_distorted_camera_recovers_it(tmp_path):
+    """Another board, camera and layout end to end: an asymmetric circle grid (4 x 11) rendered with the twin's
+    renderer from 10 convergent, tilted and rolled stations of a distorted 800 x 600 camera (the project's default
+    sensor, blur 0.6 px), then `photos` with every parameter to calibrate: every photo used and c, the principal
+    point and k1 within 3.5 of their sigmas of the camera that rendered them."""
+    from pipeline.camera.model import CameraModel
+    from pipeline.config import SensorConfig
+    from pipeline.config_photos import BoardConfig
+    from pipeline.imaging.render.twin import render_board_photo
+    from pipeline.imaging.sensor import apply_sensor, full_scale
+    from pipeline.imaging.variant import set_variant
+    from pipeline.testfield.board_image import board_image
+
+    mi, choice = set_variant("auto")
+    if choice.variant == "scalar_rgb":
+        pytest.skip("rendering needs Mitsuba's llvm variant")
+    k = np.array([[780.0, 0, 404.0], [0, 780.0, 297.0], [0, 0, 1]])
+    dist = np.array([-0.21, 0.09, 0.0006, -0.0004, 0.0])
+    camera = CameraModel.from_opencv(k, dist, 800, 600, 0.005)
+    board = BoardConfig(type="circles", squares=(4, 11), square_m=0.02, asymmetric=True)
+    face = board_image(board)
+    centre = np.array([0.07, 0.1, 0.0])
+    rng = np.random.default_rng(81)
+    sensor = SensorConfig(blur_sigma_px=0.6)
+    for i in range(10):
+        tilt = np.radians([rng.uniform(-35, 35), rng.uniform(-35, 35), 0.0])
+        rot = cv2.Rodrigues(tilt)[0] @ cv2.Rodrigues(np.array([0.0, 0.0, np.radians(rng.uniform(-30, 30))]))[0]
+        t = np.array([rng.uniform(-0.02, 0.02), rng.uniform(-0.02, 0.02), rng.uniform(0.42, 0.55)]) - rot @ centre
+        linear = render_board_photo(mi, face, camera, cv2.Rodrigues(rot)[0].ravel(), t, 8, i)
+        image = apply_sensor(linear, sensor, rng)
+        u8 = np.clip(np.rint((0.1 + 0.8 * image / full_scale(sensor)) * 255), 0, 255).astype(np.uint8)
+        cv2.imwrite(str(tmp_path / f"view{i:02d}.png"), u8)
+    (tmp_path / "photos.yaml").write_text(
+        "name: circles\nphotos:\n  - glob: 'view*.png'\ncamera: {calibrate: true}\n"
+        "test_field:\n  board: {type: circles, squares: [4, 11], square_m: 0.02, asymmetric: true}\n"
+    )
+    out = tmp_path / "run"
+    assert cli(["photos", str(tmp_path / "photos.yaml"), "--out", str(out), "--quiet"]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["n_photos_used"] == 10
+    cam = summary["cameras"]["camera"]
+    for key, true in (("c_px", 780.0), ("cx_px", 404.0), ("cy_px", 297.0), ("k1", -0.21)):
+        assert abs(cam[key] - true) < 3.5 * cam[f"sigma_{key}"], (key, cam[key], true, cam[f"sigma_{key}"])
