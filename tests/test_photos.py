@@ -273,3 +273,12 @@ def test_a_rendered_circle_grid_from_a_distorted_camera_recovers_it(tmp_path):
     cam = summary["cameras"]["camera"]
     for key, true in (("c_px", 780.0), ("cx_px", 404.0), ("cy_px", 297.0), ("k1", -0.21)):
         assert abs(cam[key] - true) < 3.5 * cam[f"sigma_{key}"], (key, cam[key], true, cam[f"sigma_{key}"])
+
+
+def test_photos_of_the_same_name_in_two_folders_keep_apart():
+    """A rig's cam0/0001.png and cam1/0001.png: named with their folders in the tables, the report and the twin."""
+    from pathlib import Path
+
+    paths = [Path("/d/cam0/0001.png"), Path("/d/cam1/0001.png"), Path("/d/cam0/0002.png")]
+    assert photos.display_names(paths) == ["cam0/0001.png", "cam1/0001.png", "cam0/0002.png"]
+    assert photos.display_names([Path("/x/a.jpg"), Path("/y/b.jpg")]) == ["a.jpg", "b.jpg"]

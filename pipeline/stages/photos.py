@@ -1,9 +1,11 @@
 """`python -m pipeline photos CONFIG --out RUN`: photographs of a test field through calibration, orientation and
-the check points. Thin: reads the config, the images and the side files, calls detection (calibration/measure.py)
-and the adjustment (calibration/), writes the run folder:
+the check points. The stage reads the config, the images and the side files, calls detection
+(calibration/measure.py), the adjustment (calibration/) and, for the twin, the renderer (imaging/render/twin.py),
+and writes the run folder:
 
   config.photos.yaml  versions.json  detections.csv  camera.yaml [camera_<name>.yaml, rig_<name>.yaml]
   orientations.csv  points.csv  check_points.csv  residuals.csv  summary.json  report.md  report.html  figures/
+  [twin/<photo>.png  twin/summary.json  twin.csv]
 
 The detections are written before the adjustment, so a network that cannot be adjusted still leaves what was
 measured; every file is written atomically.
@@ -59,7 +61,8 @@ TWIN_DIR, TWIN_CSV = "twin", "twin.csv"
 TWIN_PITCH_UM = 5.0  # a pitch for the twin's camera model when the config gives none: the render is in pixels
 DETECTIONS_CSV = "detections.csv"
 CONFIG_COPY = "config.photos.yaml"
-# Fewer check points than this leave their ratio's interval too wide to tell anything (nu ~ 3 n / 3 per axis).
+# Fewer check points than this leave their ratio's interval too wide to tell anything (nu is about n per axis: at
+# n = 6 the 95 % interval is already 0.45-1.55).
 MIN_CHECK_POINTS = 6
 MIN_PLANAR_PHOTOS = 3  # c, the principal point and the distortion are not separable from fewer views of a plane
 
@@ -118,13 +121,25 @@ def _start_camera(name: str, spec, base: Path, size: tuple[int, int]) -> tuple[n
     return None, pitch
 
 
+def display_names(paths: list[Path]) -> list[str]:
+    """Each photo's name in the tables and the report: its file name, with as many of its folders in front as make
+    it unique (cam0/0001.png and cam1/0001.png of a rig)."""
+    depth = 1
+    while True:
+        names = ["/".join(p.parts[-depth:]) for p in paths]
+        if len(set(names)) == len(names) or depth >= max(len(p.parts) for p in paths):
+            return names
+        depth += 1
+
+
 def _measure(config, base, entries, field, show_progress: bool):
     """Every photo's points (PhotoPoints with camera/station still names), image sizes, and overlay images."""
     tf = config.test_field
     layout = None if tf.plates is None else plate_of_diameter(tf.plates.target_diameter_m)
     out, sizes, overlays = [], {}, {}
+    names = display_names([path for path, _, _ in entries])
     with runfolder.progress_bar("photos measured", len(entries), show_progress) as advance:
-        for path, camera, station in entries:
+        for (path, camera, station), name in zip(entries, names):
             image = load_image(path)
             size = (image.shape[1], image.shape[0])
             if sizes.setdefault(camera, size) != size:
@@ -140,10 +155,10 @@ def _measure(config, base, entries, field, show_progress: bool):
             reason = m.reason
             if not reason and len(m.positions) < config.min_points:
                 reason = f"{len(m.positions)} points found, fewer than min_points = {config.min_points}"
-            photo = PhotoPoints(path.name, camera, station, 0, m.positions, m.uv_px, reason)
+            photo = PhotoPoints(name, camera, station, 0, m.positions, m.uv_px, reason)
             out.append((photo, m.rejected_uv_px))
-            overlays[path.name] = overlay_image(image)
-            advance(path.name)
+            overlays[name] = overlay_image(image)
+            advance(name)
     return out, sizes, overlays
 
 
@@ -283,7 +298,7 @@ def twin(config: PhotosConfig, base: Path, m: Measurements, a: Adjusted, folder:
                 linear = render_plates_photo(mi, obj, field.ids, layout, camera, r, t, tw.spp, trace_seed)
             image = apply_sensor(linear, sensor, np.random.default_rng(seed))
             u8 = np.clip(np.rint(image / full_scale(sensor) * 255.0), 0, 255).astype(np.uint8)
-            out = folder / (Path(p.name).stem + ".png")
+            out = folder / (Path(p.name.replace("/", "__")).stem + ".png")
             runfolder.write_bytes(out, cv2.imencode(".png", u8)[1].tobytes())
             # absolute: the variant keeps the config's folder for its side files (points_csv, camera files)
             entries.append(PhotoEntry(path=str(out.resolve()), camera=name, station=a.names.stations[p.station]))
