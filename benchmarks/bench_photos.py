@@ -32,6 +32,7 @@ from peers.mrcal_client import calibrate_mrcal, mrcal_available
 
 from pipeline.calibration.peers import Views, kept_views, opencv_camera, opencv_stereo
 from pipeline.calibration.projection_uncertainty import network_projection_uncertainty_px, projection_uncertainty_px
+from pipeline.calibration.tables import reprojection_rms_px
 from pipeline.config_photos import load_photos_config
 from pipeline.errors import PipelineError
 from pipeline.stages import photos
@@ -96,14 +97,14 @@ def _mono(config, base, m, workdir: Path) -> None:
         ours_net = network_projection_uncertainty_px(ad.cal.result, ad.cal.network, c, at, distance)
         ours_io = projection_uncertainty_px(est.intrinsics[c], ad.cal.result.intrinsics_cov(c), at, distance)
         mine = ad.cal.network.camera_of_photo[ad.cal.network.photo] == c
-        rms = float(np.sqrt(np.mean(np.sum(ad.cal.result.residuals_px[mine] ** 2, axis=1))))
+        rms = reprojection_rms_px(ad.cal.result.residuals_px[mine])
         print(f"\n-- camera {name} alone ({len(views.names)} photos, {size[0]} x {size[1]} px): reprojection RMS ours "
               f"{rms:.3f}, OpenCV {ocv['rms']:.3f}" + (f", mrcal {mr['rms_reprojection_px']:.3f}" if mr else "")
               + " px")  # fmt: skip
-        every = Views([p.name for p in m.measured if p.camera == name],
-                      [p.ids for p in m.measured if p.camera == name],
-                      [m.field.world_m[p.ids].astype(np.float32) for p in m.measured if p.camera == name],
-                      [p.uv_px.astype(np.float32) for p in m.measured if p.camera == name])  # fmt: skip
+        used = [p for p in m.measured if p.camera == name and not p.reason]
+        every = Views([p.name for p in used], [p.station for p in used], [p.ids for p in used],
+                      [m.field.world_m[p.ids].astype(np.float32) for p in used],
+                      [p.uv_px.astype(np.float32) for p in used])  # fmt: skip
         o_all = opencv_camera(every, size, fix_aspect="b1" not in cam["free"])
         print(
             f"   OpenCV on every detection ({sum(len(i) for i in every.ids)} points, none rejected): c "

@@ -107,6 +107,11 @@ class Network:
     def n_members(self) -> int:
         return int(self.member_of_photo.max()) + 1
 
+    @property
+    def weighted(self) -> np.ndarray:
+        """(N, 3) bool: the point coordinates that enter as weighted pseudo-observations."""
+        return np.isfinite(self.point_sigma_m) & (self.point_sigma_m > 0)
+
     def kept(self, keep: np.ndarray) -> Network:
         """The same network with only the image points where keep (M,) is True."""
         return Network(
@@ -279,7 +284,7 @@ def _linearise(net: Network, est: Estimate, lay: Layout, jacobians: bool):
         rows.append(np.broadcast_to(row[:, :, None], (len(idx), 2, 3))[use])
         cols.append(np.broadcast_to(pcols[:, None, :], (len(idx), 2, 3))[use])
         vals.append(j_pt[use])
-    weighted = np.isfinite(net.point_sigma_m) & (net.point_sigma_m > 0)
+    weighted = net.weighted
     sig = net.point_sigma_m[weighted]
     ctrl_res = (net.points_m[weighted] - est.points_m[weighted]) / sig
     whitened = np.concatenate([res.ravel() / net.sigma_px, ctrl_res])
@@ -311,9 +316,9 @@ def _step(est: Estimate, lay: Layout, dx: np.ndarray) -> Estimate:
     )  # fmt: skip
 
 
-def _check(net: Network, start: Estimate, free: np.ndarray, lay: Layout) -> int:
+def _check(net: Network, lay: Layout) -> int:
     m = len(net.photo)
-    weighted = int((np.isfinite(net.point_sigma_m) & (net.point_sigma_m > 0)).sum())
+    weighted = int(net.weighted.sum())
     redundancy = 2 * m + weighted - lay.n
     if lay.n > MAX_UNKNOWNS:
         raise AdjustmentError(
@@ -344,7 +349,7 @@ def adjust_self_calibration(
     the photos cannot separate, named in the message) and a solve that does not converge.
     """
     lay = Layout.of(net, free_intrinsics)
-    redundancy = _check(net, start, free_intrinsics, lay)
+    redundancy = _check(net, lay)
     est = start
     res, jac = _linearise(net, est, lay, True)
     cost = float(res @ res)

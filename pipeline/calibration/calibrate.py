@@ -185,7 +185,7 @@ def calibrate(
     keep = np.ones(len(net.photo), dtype=bool)
     cap = math.floor(MAX_REJECTED_SHARE * len(net.photo))
     rejected, taus = [], []
-    estimate_sigma = sigma_px is None and bool(np.any(np.isfinite(net.point_sigma_m) & (net.point_sigma_m > 0)))
+    estimate_sigma = sigma_px is None and bool(net.weighted.any())
     while True:
         sc = _adjusted(net.kept(keep), est, free, estimate_sigma)
         net = dataclasses.replace(net, sigma_px=sc.sigma_px)

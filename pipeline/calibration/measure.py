@@ -8,7 +8,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..camera.model import CameraModel
 from ..config_photos import BoardConfig
 from ..detect.boards import BoardSpec, board_points_m, detect_board
 from ..detect.detector import detect_image
@@ -48,13 +47,13 @@ def measure_board(image_u8: np.ndarray, board: BoardConfig, field: TestField) ->
     return Measured(pos[ok], found.uv_px[ok], found.reason, np.zeros((0, 2)))
 
 
-def measure_plates(image: np.ndarray, layout: PlateLayout, field: TestField, camera: CameraModel | None) -> Measured:
+def measure_plates(image: np.ndarray, layout: PlateLayout, field: TestField) -> Measured:
     """image: (H, W) float linear. Targets are identified by their marker ids, which are the field's ids; a plate
-    whose id the survey does not list is ignored. The reported centre is in the image's own (distorted) pixels:
-    the calibration models the distortion itself."""
+    whose id the survey does not list is ignored. The detector gets no camera (the interior orientation is what
+    the calibration estimates), so the centre is in the image's own (distorted) pixels, and the calibration models
+    the distortion itself."""
     n_targets = int(field.ids.max()) + 1
-    cam = camera if camera is not None and (camera.width_px, camera.height_px) == image.shape[::-1] else None
-    result = detect_image(image, layout, n_targets, camera=cam)
+    result = detect_image(image, layout, n_targets)
     ids = np.array([d.target_id for d in result.detections], dtype=int)
     uv = np.array([[d.u_px, d.v_px] for d in result.detections], dtype=float).reshape(-1, 2)
     pos = field.index_of(ids) if ids.size else np.zeros(0, dtype=int)

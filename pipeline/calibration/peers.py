@@ -6,7 +6,6 @@ own interpreter (benchmarks/peers/)."""
 from __future__ import annotations
 
 from dataclasses import dataclass
-from pathlib import Path
 
 import cv2
 import numpy as np
@@ -17,10 +16,11 @@ from .field import PhotoPoints
 
 @dataclass(frozen=True)
 class Views:
-    """A camera's kept points per photo: names (V,), and per photo ids (n,) (TestField positions), object points
-    (n, 3) float32 and pixels (n, 2) float32."""
+    """A camera's kept points per photo: names (V,), stations (V,) (a rig's photos at one station share it), and per
+    photo ids (n,) (TestField positions), object points (n, 3) float32 and pixels (n, 2) float32."""
 
     names: list[str]
+    stations: list
     ids: list[np.ndarray]
     object_m: list[np.ndarray]
     uv_px: list[np.ndarray]
@@ -29,17 +29,18 @@ class Views:
 def kept_views(cal: Calibration, photos: list[PhotoPoints], camera: int) -> Views:
     """The image points the adjustment kept (rejected ones out), for one camera."""
     net = cal.network
-    names, ids, obj, uv = [], [], [], []
+    names, stations, ids, obj, uv = [], [], [], [], []
     for i, p in enumerate(photos):
         if p.camera != camera:
             continue
         mine = np.flatnonzero(net.photo == i)
         mine = mine[np.argsort(cal.field_points[net.point[mine]], kind="stable")]  # ascending ids: stereo pairs
         names.append(p.name)
+        stations.append(p.station)
         ids.append(cal.field_points[net.point[mine]])
         obj.append(net.points_m[net.point[mine]].astype(np.float32))
         uv.append(net.uv_px[mine].astype(np.float32))
-    return Views(names, ids, obj, uv)
+    return Views(names, stations, ids, obj, uv)
 
 
 @dataclass(frozen=True)
@@ -64,11 +65,6 @@ def opencv_camera(views: Views, size: tuple[int, int], fix_aspect: bool, rationa
     return OpenCVCamera(float(rms), k, dist.ravel(), sd.ravel())
 
 
-def station_key(name: str) -> str:
-    """The digits of a photo's file stem: the station a rig's photos share (left07.jpg, right07.jpg -> 07)."""
-    return "".join(ch for ch in Path(name).stem if ch.isdigit())
-
-
 @dataclass(frozen=True)
 class OpenCVStereo:
     """cv2.stereoCalibrate's result: rms (px), R (3, 3), T (3,), K and dist of both cameras, pairs used."""
@@ -90,13 +86,13 @@ class OpenCVStereo:
 
 
 def opencv_stereo(v0: Views, v1: Views, size: tuple[int, int], fix_aspect: bool) -> OpenCVStereo:
-    """cv2.stereoCalibrate on the points both cameras kept at the same station (matched by station_key),
+    """cv2.stereoCalibrate on the points both cameras kept at the same station (the rig adjustment's stations),
     intrinsics adjusted jointly from each camera's own calibrateCamera, as the rig adjustment does."""
     o0, o1 = opencv_camera(v0, size, fix_aspect), opencv_camera(v1, size, fix_aspect)
-    by_key = {station_key(n): j for j, n in enumerate(v1.names)}
+    by_station = {s: j for j, s in enumerate(v1.stations)}
     obj, i0, i1 = [], [], []
-    for a, name in enumerate(v0.names):
-        b = by_key.get(station_key(name))
+    for a, station in enumerate(v0.stations):
+        b = by_station.get(station)
         if b is None:
             continue
         common = np.intersect1d(v0.ids[a], v1.ids[b])

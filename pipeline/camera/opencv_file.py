@@ -37,6 +37,17 @@ def camera_yaml_text(k_matrix: np.ndarray, dist: np.ndarray, width_px: int, heig
     return fs.releaseAndGetString()
 
 
+def rig_yaml_text(reference: str, camera: str, rotation: np.ndarray, translation: np.ndarray) -> str:
+    """FileStorage YAML of a rig member's pose relative to its reference camera: R (3, 3) and T (3, 1), x_camera =
+    R x_reference + T (what cv2.stereoCalibrate returns), with both cameras' names."""
+    fs = cv2.FileStorage("rig.yaml", cv2.FILE_STORAGE_WRITE | cv2.FILE_STORAGE_MEMORY)
+    fs.write("reference", reference)
+    fs.write("camera", camera)
+    fs.write("R", np.asarray(rotation, dtype=np.float64))
+    fs.write("T", np.asarray(translation, dtype=np.float64).reshape(3, 1))
+    return fs.releaseAndGetString()
+
+
 def read_camera_file(path: Path) -> tuple[np.ndarray, np.ndarray, tuple[int, int]]:
     """(K (3, 3), dist (n,), (width, height)) from an OpenCV FileStorage file (YAML, XML or JSON). Raises
     CameraError naming a missing entry or a file OpenCV cannot parse."""

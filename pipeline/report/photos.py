@@ -12,6 +12,7 @@ import numpy as np
 
 from ..adjustment.self_calibration import INTRINSICS
 from ..calibration.diagnostics import diagnostics
+from ..calibration.tables import reprojection_rms_px
 from .detections_overlay import downsample
 from .figures import AXES, plt, png_bytes
 from .html import markdown_to_html
@@ -151,15 +152,12 @@ def _twin_section(twin: Twin, overlays: dict, figures: dict) -> list[str]:
     return md
 
 
-def photos_report(config, cal, photos, skipped, field, names, result: dict, overlays: dict, refused: dict,
-                  twin: Twin = Twin()):  # fmt: skip
-    """(Markdown, HTML, {figure file: PNG bytes}). overlays: photo name -> overlay_image(...); refused: photo
-    name -> (k, 2) candidates the detector refused; twin: the synthetic twin's comparison."""
+def photos_report(config, cal, photos, skipped, field, names, result: dict, sizes: dict, overlays: dict,
+                  refused: dict, twin: Twin = Twin()):  # fmt: skip
+    """(Markdown, HTML, {figure file: PNG bytes}). sizes: camera name -> (W, H) of its photos; overlays: photo name
+    -> overlay_image(...); refused: photo name -> (k, 2) candidates the detector refused; twin: the synthetic twin's
+    comparison."""
     figures: dict[str, bytes] = {}
-    sizes = {}
-    for p in photos + skipped:
-        cam = names.cameras[p.camera] if isinstance(p.camera, int | np.integer) else p.camera
-        sizes.setdefault(cam, overlays[p.name][1])
     md = [f"# Photos: {config.name}", ""]
     md.append(
         f"{result['n_photos_used']} photos used, {result['n_photos_skipped']} skipped; "
@@ -232,7 +230,7 @@ def photos_report(config, cal, photos, skipped, field, names, result: dict, over
     for i, p in enumerate(photos):
         mine = cal.network.photo == i
         res = cal.result.residuals_px[mine]
-        rms = float(np.sqrt(np.mean(np.sum(res**2, axis=1)))) if res.size else float("nan")
+        rms = reprojection_rms_px(res) if res.size else float("nan")
         md.append(f"| {p.name} | {names.cameras[p.camera]} | {int(mine.sum())} | {int((rejected_at == i).sum())} | "
                   f"{rms:.3f} |")  # fmt: skip
     for p in skipped:

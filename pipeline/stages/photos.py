@@ -28,15 +28,23 @@ from ..calibration.calibrate import Calibration, calibrate, free_mask
 from ..calibration.field import PhotoPoints, TestField, board_field, parse_points_csv, spread_subset
 from ..calibration.measure import board_field_points, measure_board, measure_plates
 from ..calibration.start import camera_start, network_start
-from ..calibration.tables import Names, check_rows, orientation_rows, point_rows, residual_rows, summary
+from ..calibration.tables import (
+    Names,
+    check_rows,
+    orientation_rows,
+    point_rows,
+    reprojection_rms_px,
+    residual_rows,
+    summary,
+)
 from ..calibration.twin_comparison import comparison_rows
 from ..camera.model import CameraModel
-from ..camera.opencv_file import camera_yaml_text, read_camera_file
+from ..camera.opencv_file import camera_yaml_text, read_camera_file, rig_yaml_text
 from ..config import SensorConfig
 from ..config_photos import PhotoEntry, PhotosConfig, load_photos_config, photo_paths, side_file
 from ..detect.images import load_image
 from ..errors import AdjustmentError, ConfigError, PipelineError
-from ..imaging.render.twin import render_board_photo, render_plates_photo
+from ..imaging.render.twin import plates_scenes, render_board_photo, render_plates_photo
 from ..imaging.sensor import apply_sensor, full_scale
 from ..imaging.variant import set_variant
 from ..report.photos import Twin, overlay_image, photos_report
@@ -151,7 +159,7 @@ def _measure(config, base, entries, field, show_progress: bool):
                 u8 = np.clip(np.rint(image * 255.0), 0, 255).astype(np.uint8)
                 m = measure_board(u8, tf.board, field)
             else:
-                m = measure_plates(image, layout, field, None)
+                m = measure_plates(image, layout, field)
             reason = m.reason
             if not reason and len(m.positions) < config.min_points:
                 reason = f"{len(m.positions)} points found, fewer than min_points = {config.min_points}"
@@ -280,7 +288,10 @@ def twin(config: PhotosConfig, base: Path, m: Measurements, a: Adjusted, folder:
                       "renderer's camera model does not have"), {}  # fmt: skip
     sensor = SensorConfig(blur_sigma_px=tw.blur_sigma_px)
     face = board_image(config.test_field.board) if config.test_field.board is not None else None
-    layout = None if face is not None else plate_of_diameter(config.test_field.plates.target_diameter_m)
+    plates = None
+    if face is None:  # one scene of the surveyed plates, re-aimed per photo
+        layout = plate_of_diameter(config.test_field.plates.target_diameter_m)
+        plates = plates_scenes(mi, field.world_m @ field.object_from_world.T, field.ids, layout)
     seeds = np.random.SeedSequence(tw.seed).spawn(len(a.photos))
     entries, shown = [], {}
     with runfolder.progress_bar("twin photos rendered", len(a.photos), show_progress) as advance:
@@ -294,8 +305,7 @@ def twin(config: PhotosConfig, base: Path, m: Measurements, a: Adjusted, folder:
             if face is not None:
                 linear = render_board_photo(mi, face, camera, r, t, tw.spp, trace_seed)
             else:
-                obj = field.world_m @ field.object_from_world.T
-                linear = render_plates_photo(mi, obj, field.ids, layout, camera, r, t, tw.spp, trace_seed)
+                linear = render_plates_photo(mi, plates, camera, r, t, tw.spp, trace_seed)
             image = apply_sensor(linear, sensor, np.random.default_rng(seed))
             u8 = np.clip(np.rint(image / full_scale(sensor) * 255.0), 0, 255).astype(np.uint8)
             out = folder / (Path(p.name.replace("/", "__")).stem + ".png")
@@ -350,8 +360,9 @@ def run(config: PhotosConfig, base: Path, out: Path, overwrite: bool = False, *,
                 runfolder.write_text(run_dir / TWIN_DIR / SUMMARY_JSON, json.dumps(at.summary, indent=2) + "\n")
                 twin_rows = comparison_rows(a.summary, at.summary)
                 runfolder.write_csv(run_dir / TWIN_CSV, twin_rows)
-        md, html_text, figures = photos_report(config, cal, photos, a.skipped, field, names, a.summary, m.overlays,
-                                               m.refused, Twin(twin_rows, twin_note, twin_shown))  # fmt: skip
+        twin_part = Twin(twin_rows, twin_note, twin_shown)
+        md, html_text, figures = photos_report(config, cal, photos, a.skipped, field, names, a.summary, m.sizes,
+                                               m.overlays, m.refused, twin_part)  # fmt: skip
         for fname, data in figures.items():
             runfolder.write_bytes(run_dir / runfolder.FIGURES_DIR / fname, data)
         runfolder.write_text(run_dir / runfolder.REPORT_MD, md)
@@ -366,16 +377,12 @@ def _write_cameras(run_dir: Path, cal, names: Names, sizes: dict, result: dict) 
         k, dist = opencv_intrinsics(cal.result.estimate.intrinsics[c])
         dist = short_dist(dist)
         mine = cal.network.camera_of_photo[cal.network.photo] == c
-        rms = float(np.sqrt(np.mean(np.sum(cal.result.residuals_px[mine] ** 2, axis=1))))
+        rms = reprojection_rms_px(cal.result.residuals_px[mine])
         text = camera_yaml_text(k, dist, *sizes[name], reprojection_rms_px=rms, camera_name=name)
         if c == 0:
             runfolder.write_text(run_dir / "camera.yaml", text)
         if len(names.cameras) > 1:
             runfolder.write_text(run_dir / f"camera_{name}.yaml", text)
     for member in result["rig"]:
-        fs = cv2.FileStorage("rig.yaml", cv2.FILE_STORAGE_WRITE | cv2.FILE_STORAGE_MEMORY)
-        fs.write("reference", member["reference"])
-        fs.write("camera", member["camera"])
-        fs.write("R", np.array(member["R"]))
-        fs.write("T", np.array(member["T"]).reshape(3, 1))
-        runfolder.write_text(run_dir / f"rig_{member['camera']}.yaml", fs.releaseAndGetString())
+        text = rig_yaml_text(member["reference"], member["camera"], np.array(member["R"]), np.array(member["T"]))
+        runfolder.write_text(run_dir / f"rig_{member['camera']}.yaml", text)

@@ -65,11 +65,15 @@ def render_board_photo(mi, image: BoardImage, camera: CameraModel, rvec, tvec, s
     return _trace(mi, scene, camera, camera_world_from_cam(rvec), spp, seed)
 
 
-def render_plates_photo(mi, field_object_m: np.ndarray, ids: np.ndarray, layout: PlateLayout, camera: CameraModel,
-                        rvec, tvec, spp: int, seed: int) -> np.ndarray:  # fmt: skip
-    """(H, W) float32 linear radiance of the project's plates at object points (N, 3) with target ids (N,)."""
+def plates_scenes(mi, field_object_m: np.ndarray, ids: np.ndarray, layout: PlateLayout) -> Scenes:
+    """The scenes of the project's plates at object points (N, 3) with target ids (N,): built once, per camera,
+    and re-aimed for every photo by render_plates_photo."""
     obj = TestObject(np.asarray(field_object_m, float), np.zeros(len(ids), int), np.asarray(ids, int), np.zeros(1))
-    scenes = Scenes(mi, RenderConfig(), obj, layout, scene_description())
+    return Scenes(mi, RenderConfig(), obj, layout, scene_description())
+
+
+def render_plates_photo(mi, scenes: Scenes, camera: CameraModel, rvec, tvec, spp: int, seed: int) -> np.ndarray:
+    """(H, W) float32 linear radiance of the plates of `scenes` (plates_scenes) seen by `camera` at (rvec, tvec)."""
     cam_from_object, position_m = pose_from_opencv(rvec, tvec)
     scene, _ = scenes.aim(Exposure(camera, position_m, cam_from_object, camera.format_mm))
     return _trace(mi, scene, camera, scenes.world_from_cam, spp, seed)
