@@ -183,6 +183,13 @@ def test_a_photo_without_the_board_is_skipped_and_reported(tmp_path):
     summary = json.loads((out / "summary.json").read_text())
     assert summary["n_photos_used"] == 5 and summary["skipped"][0]["photo"] == "00000099.jpg"
     assert "skipped:" in (out / "report.md").read_text()
+    # --overwrite: an earlier run's cameras, rig members and figures do not survive beside the new run's
+    stale = [out / "camera_old.yaml", out / "rig_old.yaml", out / "figures" / "photo_099.png"]
+    for path in stale:
+        path.write_text("from an earlier run")
+    assert cli(["photos", cfg, "--out", str(out), "--quiet", "--overwrite"]) == 0
+    assert not any(path.exists() for path in stale)
+    assert (out / "figures" / "photo_000.png").is_file()
 
 
 @pytest.mark.parametrize(

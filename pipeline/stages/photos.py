@@ -52,10 +52,12 @@ from ..testfield.board_image import board_image
 from ..testfield.plates import plate_of_diameter
 
 SUMMARY_JSON = "summary.json"
-# What a run writes after the detections; a re-run with --overwrite removes these first.
+# What a run writes after the detections, as patterns under the run folder: a re-run with --overwrite removes
+# them first, so that no earlier camera, rig member, figure or twin render survives beside this run's detections.
 OUTPUTS = (
     "summary.json",
-    "camera.yaml",
+    "camera*.yaml",
+    "rig_*.yaml",
     "orientations.csv",
     "points.csv",
     "check_points.csv",
@@ -63,7 +65,8 @@ OUTPUTS = (
     "report.md",
     "report.html",
     "twin.csv",
-    "twin/summary.json",
+    "figures/*.png",
+    "twin/*",
 )
 TWIN_DIR, TWIN_CSV = "twin", "twin.csv"
 TWIN_PITCH_UM = 5.0  # a pitch for the twin's camera model when the config gives none: the render is in pixels
@@ -329,10 +332,10 @@ def run(config: PhotosConfig, base: Path, out: Path, overwrite: bool = False, *,
     m = measure(config, base, show_progress=show_progress)
     run_dir = runfolder.prepare(out, overwrite=overwrite)
     with runfolder.locked(run_dir):
-        for name in OUTPUTS:  # an earlier run's results must not survive beside this run's detections
-            (run_dir / name).unlink(missing_ok=True)
-        for old in [*(run_dir / runfolder.FIGURES_DIR).glob("photo_*.png"), *(run_dir / TWIN_DIR).glob("*.png")]:
-            old.unlink()
+        for pattern in OUTPUTS:
+            for old in run_dir.glob(pattern):
+                if old.is_file() or old.is_symlink():
+                    old.unlink()
         runfolder.write_text(run_dir / CONFIG_COPY, yaml.safe_dump(config.model_dump(mode="json"), sort_keys=False))
         runfolder.write_text(run_dir / runfolder.VERSIONS_JSON, json.dumps(runfolder.versions(), indent=2) + "\n")
         field = m.field
