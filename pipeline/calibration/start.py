@@ -8,7 +8,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from ..adjustment.self_calibration import Estimate, intrinsics_from_opencv, opencv_intrinsics
+from ..adjustment.self_calibration import Estimate, opencv_intrinsics
 from ..errors import AdjustmentError
 from .field import PhotoPoints, TestField
 
@@ -132,4 +132,4 @@ def network_start(
     return Estimate(intrinsics.copy(), station_r, station_t, member_r, member_t, field.world_m.copy())
 
 
-__all__ = ["camera_start", "intrinsics_from_opencv", "network_start", "resection"]
+__all__ = ["camera_start", "network_start", "resection"]
