@@ -12,6 +12,8 @@ compare:
   comparator_repetitions: 20
   image_repetitions: 6
   seed: 11
+render:
+  roi: true  # windows around the plates only: the target pixels are bitwise the full frame's, in a third of the time
 test_object:
   planes_y_m: [0, 2, 3]
   x_m: {start: -2, stop: 12, step: 1}

@@ -7,9 +7,8 @@ simulation:
   trials: 2000
   seed: 1982
 render:
-  # half the default rim samples: at 30 um pitch the discs are 20-40 px in radius and the rim pass's sampling error
-  # stays far below the sensor's (RMS / CRLB 1.14 / 1.07 / 1.00 / 1.13 per exposure at 2048, 1.17 / 1.00 / 0.92 /
-  # 1.16 at 4096), for a quarter less CPU time
+  # half the default samples on the rim pixels that stay traced (the discs that a nearer plate hides in part, and
+  # rims within a pixel of a plate outline); every other rim pixel gets its exact covered area (docs/render.md)
   edge_spp: 2048
 compare:
   comparator_sigma_um: 5.0

@@ -192,9 +192,16 @@ class RenderConfig(ConfigModel):
         default=4096,
         ge=0,
         le=16384,
-        description="samples per pixel on the pixels a disc rim crosses (a power of two; 0 or <= spp: off). "
-        "Only they carry the render's sampling noise and the centre information, so a few percent of the "
-        "pixels take it from 0.013 px to a quarter of the sensor's bound (docs/render.md)",
+        description="samples per pixel on the traced rim pixels (a power of two; 0 or <= spp: off): all of them "
+        "with rim: traced, only those next to other features with rim: exact. Only they carry the render's "
+        "sampling noise and the centre information (docs/render.md)",
+    )
+    rim: Literal["exact", "traced"] = Field(
+        default="exact",
+        description="exact: the pixels a disc rim crosses get the disc's exact covered area (Green's theorem along "
+        "the rim's image, distortion included), free of sampling noise; traced: they are traced at edge_spp. "
+        "Rim pixels that may hold anything else (an occluded disc, a plate outline nearby) are traced either way "
+        "(docs/render.md)",
     )
     sampler: Literal["net", "independent"] = Field(
         default="net",

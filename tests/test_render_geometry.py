@@ -222,11 +222,11 @@ def test_distorted_camera_centroids_match_distorted_projection(tmp_path):
 
 
 def test_rim_pixels_are_every_partly_covered_disc_pixel_and_take_the_edge_samples():
-    """The rim pass: every pixel a disc edge crosses (0 < value < 1 near a disc in a plain render) is in
-    `disc_rim_pixels`, and tracing them at edge_spp takes the disc centroid error of a 4-spp render down by
-    an order of magnitude (net sampler, error ~1/spp)."""
+    """The traced rim pass (rim: traced): every pixel a disc edge crosses (0 < value < 1 near a disc in a plain
+    render) is in `disc_rim_pixels`, and tracing them at edge_spp takes the disc centroid error of a 4-spp render
+    down by an order of magnitude (net sampler, error ~1/spp)."""
     radius_px = 10.0
-    plain_cfg = tiny_config(spp=4, render={"edge_spp": 0})
+    plain_cfg = tiny_config(spp=4, render={"edge_spp": 0, "rim": "traced"})
     renderer, exposure, plain = _render(plain_cfg, "auto", seed=3)
     film = exposure.camera
     rim = disc_rim_pixels(renderer.obj, exposure, renderer.layout)
@@ -239,7 +239,7 @@ def test_rim_pixels_are_every_partly_covered_disc_pixel_and_take_the_edge_sample
     partial = np.flatnonzero(near & (plain.image.ravel() > 0) & (plain.image.ravel() < 1))
     assert len(partial) > 100 and np.isin(partial, rim).all()
     assert len(rim) < 0.25 * near.sum()  # the rims only (~8 r px per disc), not the discs (~5 r^2)
-    _, _, edged = _render(tiny_config(spp=4, render={"edge_spp": 1024}), "auto", seed=3)
+    _, _, edged = _render(tiny_config(spp=4, render={"edge_spp": 1024, "rim": "traced"}), "auto", seed=3)
     err_plain = disc_centroids_px(plain.image, uv, radius_px) - uv
     err_edged = disc_centroids_px(edged.image, uv, radius_px) - uv
     assert np.abs(err_edged).max() < 0.1 * np.abs(err_plain).max()

@@ -177,13 +177,15 @@ def test_sensor_change_reapplies_the_sensor_without_tracing(tmp_path):
     assert len(made) == 2
 
 
+@pytest.mark.parametrize("rim", ["traced", "exact"])
 @pytest.mark.parametrize("planes", [(0.0,), (0.0, 0.5, 1.0)])
-def test_adaptive_base_pass_is_bitwise_a_full_pass_at_spp(planes):
+def test_adaptive_base_pass_is_bitwise_a_full_pass_at_spp(planes, rim):
     """render_linear traces every pixel at 1 spp and only the pixels near a radiance change or a plate outline at
-    spp: the image must be bitwise the one a full pass at spp (then the rim pass) gives, with fewer samples.
-    Tilted camera; three planes so that near plates occlude far ones (the slivers that need the outlines)."""
+    spp: the image must be bitwise the one a full pass at spp, then the rim pass (and the exact rim pixels) gives,
+    with fewer samples. Tilted camera; three planes so that near plates occlude far ones (the slivers that need
+    the outlines, and occluded discs whose rims stay traced under rim: exact)."""
     cfg = tiny_config(spp=4, planes=planes, x=(0, 3, 1), rotation_deg=(0.3, 0.4, 5.0), station_xz=(1.3, 0.7),
-                      render={"edge_spp": 64})  # fmt: skip
+                      render={"edge_spp": 64, "rim": rim})  # fmt: skip
     renderer = Renderer(cfg)
     if renderer.variant == "scalar_rgb":
         pytest.skip("the scalar fallback renders through mi.render")
@@ -193,20 +195,25 @@ def test_adaptive_base_pass_is_bitwise_a_full_pass_at_spp(planes):
     scene, _ = renderer.aim(exposure)
     every = np.arange(film.width_px * film.height_px, dtype=np.uint32)
     full = renderer.trace_pixels(scene, every, 99, 4)
-    rim = renderer._rim_pixels(exposure, None)
-    full[rim] = renderer.trace_pixels(scene, rim, 99 ^ tracer.EDGE_SEED_SALT, 64)
+    plan = renderer.rim_plan(exposure)
+    full[plan.traced_index] = renderer.trace_pixels(scene, plan.traced_index, 99 ^ tracer.EDGE_SEED_SALT, 64)
+    full[plan.exact_index] = plan.exact_value
+    rim_pixels = len(plan.traced_index) + len(plan.exact_index)
     # a scene in view: ~4 % of the pixels lit, ~500-800 rim pixels (three planes: one occlusion sliver that only
     # the plate outlines catch, measured)
-    assert (full > 0).mean() > 0.02 and rim.size > 300
+    assert (full > 0).mean() > 0.02 and rim_pixels > 300
+    if rim == "exact":
+        # one plane: every rim exact; three planes: the occluded discs' rims traced, the others exact
+        assert len(plan.exact_index) > 300 and (len(plan.traced_index) > 0) == (len(planes) > 1)
     assert np.array_equal(image.reshape(-1), full)
-    assert samples < 0.6 * (4 * every.size + 60 * rim.size)
+    assert samples < 0.6 * (4 * every.size + 60 * len(plan.traced_index))
 
 
 def test_realisations_trace_the_rim_pixels_again_and_nothing_else(tmp_path):
-    """An image-mode realisation is another photograph: the rim pixels (the only ones with sampling noise) are
-    traced with the realisation's own seed, every other pixel is the render's, and the same k gives the same
+    """rim: traced. An image-mode realisation is another photograph: the rim pixels (the only ones with sampling
+    noise) are traced with the realisation's own seed, every other pixel is the render's, and the same k gives the same
     image. Noise-free sensor, so the traced values are seen as they are."""
-    cfg = tiny_config(spp=4, render={"edge_spp": 64})
+    cfg = tiny_config(spp=4, render={"edge_spp": 64, "rim": "traced"})
     exposure = case_exposures(cfg, cfg.cases[0])[0]
     folder = tmp_path / "station1"
     get = cache.LazyRenderer(cfg)

@@ -299,12 +299,14 @@ def realisation_image(
     """Image-mode realisation k >= 1 of an exposure rendered into `folder`: another photograph of the same scene.
     Returns (image (H, W) float32, seconds tracing); realisation 0 is image.exr itself.
 
-    The disc-rim pixels of the kept noise-free render are traced again with the realisation's own seed and the
-    sensor model is applied with its own noise. Only rim pixels carry sampling noise (a pixel wholly inside or
-    outside a disc is exact at any spp), so this makes the realisations independent renders at the cost of a
-    rim pass; a sensor-only realisation shared the render's noise (repetition correlation 0.05-0.2 on the paper
-    renders, which capped case 16's 50 realisations at the worth of ~5). The scalar_rgb fallback cannot trace
-    a pixel list: there the realisations share the traced image and only the sensor noise is new.
+    The traced disc-rim pixels of the kept noise-free render (all of them with rim: traced; with rim: exact only
+    those the exact coverage leaves, next to occluders and plate outlines) are traced again with the
+    realisation's own seed and the sensor model is applied with its own noise. Only rim pixels carry sampling
+    noise (a pixel wholly inside or outside a disc is exact at any spp, an exact rim pixel has none), so this
+    makes the realisations independent renders; a sensor-only realisation of a traced render shared its noise
+    (repetition correlation 0.05-0.2 on the paper renders, which capped case 16's 50 realisations at the worth
+    of ~5). The scalar_rgb fallback cannot trace a pixel list: there the realisations share the traced image
+    and only the sensor noise is new.
     get_renderer() gives the Renderer (LazyRenderer)."""
     tracing, noise = split_seed(realisation_seed(config, case_index, exposure_index, k))
     linear = read_exr(folder / linear_file(folder))

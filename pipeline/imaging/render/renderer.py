@@ -17,9 +17,10 @@ from ...testfield.plates import plate_layout, scene_description
 from .. import sensor
 from ..variant import set_variant
 from . import tracer
+from .disc_coverage import RimPlan, rim_plan
 from .scene import Scenes
 from .seeds import split_seed, tracing_seed
-from .truth import disc_rim_pixels, plate_outline_pixels, roi_windows, truth_table
+from .truth import plate_outline_pixels, roi_windows, truth_table
 
 
 def check_camera(camera: CameraModel, variant: str) -> None:
@@ -82,18 +83,23 @@ class Renderer:
         """
         film = exposure.camera
         scene, params = self.aim(exposure)
-        if self.variant == "scalar_rgb":
-            return self._render_scalar(scene, params, film, seed, windows, progress)
         pixels = tracer.window_pixels(film, windows)
+        if self.variant == "scalar_rgb":
+            image, t_render, samples = self._render_scalar(scene, params, film, seed, windows, progress)
+            plan = self.rim_plan(exposure, pixels)
+            image.reshape(-1)[plan.exact_index] = plan.exact_value
+            return image, t_render, samples
         rc = self.render_config
         image = np.zeros(film.height_px * film.width_px, dtype=np.float32)
         n_pix = image.size if pixels is None else len(pixels)
-        edge = self._rim_pixels(exposure, pixels) if rc.edge_spp > rc.spp else np.zeros(0, dtype=np.uint32)
+        outline = plate_outline_pixels(self.obj, exposure, self.layout)
+        plan = self.rim_plan(exposure, pixels, outline)
+        edge = plan.traced_index if rc.edge_spp > rc.spp else np.zeros(0, dtype=np.uint32)
         # Three passes, each replacing the last one's estimate of its pixels: every pixel at 1 spp; at spp only
         # the pixels near a radiance change in that image (a pixel whose 5 x 5 neighbourhood is one radiance
         # lies inside a flat region and is exact at any spp: the scene's features are >= 3 px across, the
         # smallest the marker modules at >= 6 px) or near a plate outline (occlusion slivers); the rim pixels
-        # at edge_spp with their own seed. A pixel's
+        # at edge_spp with their own seed; then the exact rim pixels (RimPlan) get their covered area. A pixel's
         # samples depend only on (seed, pixel, spp) and a flat pixel's mean of equal samples is that sample,
         # so the image is bitwise the one a full pass at spp gives (tested), for ~1/4 of the base samples.
         t_render, done = 0.0, 0
@@ -124,9 +130,10 @@ class Renderer:
         trace(pixels, n_pix, 1, seed)
         if rc.spp > 1:
             varied = tracer.near_radiance_change(image.reshape(film.height_px, film.width_px))
-            varied |= plate_outline_pixels(self.obj, exposure, self.layout)
+            varied |= outline
             varied = varied.reshape(-1)
             varied[edge] = False  # traced again below
+            varied[plan.exact_index] = False  # given their exact value below
             again = np.flatnonzero(varied).astype(np.uint32)
             if pixels is not None:
                 again = again[np.isin(again, pixels, assume_unique=True)]
@@ -136,19 +143,26 @@ class Renderer:
                 image[ring] = 0.0
         if len(edge):
             trace(edge, len(edge), rc.edge_spp, seed ^ tracer.EDGE_SEED_SALT)
+        image[plan.exact_index] = plan.exact_value
         return image.reshape(film.height_px, film.width_px), t_render, done
 
-    def _rim_pixels(self, exposure: Exposure, pixels: np.ndarray | None) -> np.ndarray:
-        """disc_rim_pixels (n,) uint32 of the exposure, restricted to `pixels` (None: the whole frame)."""
-        edge = disc_rim_pixels(self.obj, exposure, self.layout)
-        return edge if pixels is None else edge[np.isin(edge, pixels, assume_unique=True)]
+    def rim_plan(self, exposure: Exposure, pixels: np.ndarray | None = None, outline=None,
+                 exact: bool = True) -> RimPlan:  # fmt: skip
+        """disc_coverage.rim_plan of the exposure under the config's `rim`, restricted to `pixels` (sorted flat
+        indices; None: the whole frame); outline: plate_outline_pixels when already computed; exact=False: the
+        traced pixels only (exact_index empty)."""
+        plan = rim_plan(self.obj, exposure, self.layout, self.render_config.rim, self.description["radiance"],
+                        outline, exact)  # fmt: skip
+        return plan.restricted(pixels)
 
     def retrace_rims(self, linear: np.ndarray, exposure: Exposure, windows, seed: int) -> float:
         """Trace the disc-rim pixels of `linear` (H, W) float32 again, in place, at the rim pass's spp (the base
         spp when the rim pass is off) with tracing seed `seed`; windows: ROI windows or None. Returns seconds."""
         rc = self.render_config
+        edge = self.rim_plan(exposure, tracer.window_pixels(exposure.camera, windows), exact=False).traced_index
+        if not len(edge):  # exact rims: nothing in the image has sampling noise to draw anew
+            return 0.0
         scene, _ = self.aim(exposure)
-        edge = self._rim_pixels(exposure, tracer.window_pixels(exposure.camera, windows))
         t0 = time.perf_counter()
         spp = max(rc.spp, rc.edge_spp)
         linear.reshape(-1)[edge] = self.trace_pixels(scene, edge, seed ^ tracer.EDGE_SEED_SALT, spp)

@@ -88,18 +88,19 @@ def roi_windows(
 
 
 def disc_rim_pixels(
-    obj: TestObject, exposure: Exposure, layout: PlateLayout, spacing_px: float = 1.0 / 16
-) -> np.ndarray:
+    obj: TestObject, exposure: Exposure, layout: PlateLayout, spacing_px: float = 1.0 / 16,
+    discs: np.ndarray | None = None,
+) -> np.ndarray:  # fmt: skip
     """Flat Mitsuba pixel indices (n,) uint32, sorted, of the pixels a projected disc rim crosses (lens
     distortion included): the only pixels where a box-filtered render has sampling noise (a pixel wholly
     inside or outside a disc is exact at any spp) and where the centre information is. Rim points every
     `spacing_px` mark their pixel; a rim clipping a pixel corner along a shorter chord covers < spacing^2 / 2
-    of it and is left at the base spp."""
+    of it and is left at the base spp. discs: (N,) bool, the discs to take (None: all)."""
     coarse = plate_points_m(obj.points_m, disc_rim_m(layout, 8))
     cuv, cdepth = exposure.project_px(coarse.reshape(-1, 3))
     cuv, cdepth = cuv.reshape(-1, 8, 2), cdepth.reshape(-1, 8)
     marks = []
-    for k in range(len(obj.points_m)):
+    for k in range(len(obj.points_m)) if discs is None else np.flatnonzero(discs):
         if not (cdepth[k] > 0).all():
             continue
         lo, hi = cuv[k].min(axis=0), cuv[k].max(axis=0)
