@@ -118,7 +118,8 @@ def main() -> None:
     if args.case is not None and args.case not in names:
         ap.error(f"--case: expected one of {names}, found {args.case!r}")
     ci = names.index(args.case) if args.case is not None else 0
-    print(f"{args.config}, case {names[ci]}, {args.draws} draws, rim pass {config.render.edge_spp} spp")
+    rim = "exact" if config.render.rim == "exact" else f"traced at {config.render.edge_spp} spp"
+    print(f"{args.config}, case {names[ci]}, {args.draws} draws, disc rims {rim}")
     print("| photo | targets | sigma px u / v | total u / v | within u / v | fixed u / v | of it rim u / v |")
     print("|---|---|---|---|---|---|---|")
     for r in budget(config, Path(args.out), ci, args.draws, args.paired):

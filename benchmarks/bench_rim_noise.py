@@ -18,6 +18,7 @@ import numpy as np
 from pipeline.camera.exposure import case_exposures
 from pipeline.config import load_config
 from pipeline.imaging.render.renderer import Renderer
+from pipeline.imaging.render.truth import disc_rim_pixels
 from pipeline.imaging.sensor import sensor_variance
 
 REPO = Path(__file__).resolve().parent.parent
@@ -34,7 +35,8 @@ def main() -> None:
     renderer = Renderer(config)
     exposure = case_exposures(config, config.cases[0])[0]
     scene, _ = renderer.aim(exposure)
-    rims = renderer._rim_pixels(exposure, None)[: args.max_pixels]
+    # every rim pixel as the traced rim pass sees it (render.rim: traced), whatever the config's rim mode
+    rims = disc_rim_pixels(renderer.obj, exposure, renderer.layout)[: args.max_pixels]
     print(f"{args.config}: case {config.cases[0].name} station 1, {len(rims)} rim pixels, {args.seeds} seeds")
     print("| rim spp | median var_render / var_sensor | weighted by mu (1 - mu) | render sd (median) "
           "| sensor sd (median) |")  # fmt: skip

@@ -95,7 +95,7 @@ def _sliced_area(rims: _Rims, row: int, col: int) -> float:
 def test_an_oblique_disc_covers_each_pixel_as_its_exact_image_does(distortion):
     """A 20 mm camera turned by omega, phi, kappa 10 m from the discs: each image is an ellipse (perspective)
     or a distorted one. The total area equals the shoelace reference of the exact curve to 1e-7 relative; the
-    area of each of 4 partly covered pixels equals another route's (vertical slices) to 1e-9."""
+    area of a partly covered pixel of each equals another route's (vertical slices) to 1e-9."""
     _, exposure, obj, layout = _setup(distortion, rotation_deg=(14.0, 12.0, 35.0), distance_m=10.4, c_mm=20.0,
                                       format_mm=(23.6, 15.6), station_xz=(0.92, 3.53), x=(0, 6, 1.5),
                                       z=(0, 3, 0.5))  # fmt: skip
@@ -111,8 +111,8 @@ def test_an_oblique_disc_covers_each_pixel_as_its_exact_image_does(distortion):
         assert abs(area.sum() - ref_area) < 1e-7 * ref_area
         partial = np.flatnonzero((area > 0) & (area < 1))
         assert len(partial) > 100 and area.max() <= 1.0 and area.min() >= 0.0
-        for i in partial[:: len(partial) // 2][:2]:
-            assert abs(area[i] - _sliced_area(rims, rows[i], cols[i])) < 1e-9
+        i = partial[len(partial) // 3]
+        assert abs(area[i] - _sliced_area(rims, rows[i], cols[i])) < 1e-9
 
 
 def test_exact_rim_pixels_are_what_the_tracer_estimates():

@@ -238,6 +238,44 @@ def test_realisations_trace_the_rim_pixels_again_and_nothing_else(tmp_path):
         assert abs(diff.sum()) < 5 * np.sqrt(np.sum(diff**2))
 
 
+def test_exact_realisations_draw_new_sensor_noise_and_keep_the_exact_rims(tmp_path):
+    """rim: exact. Three planes, so that some discs are hidden in part and their rims stay traced. With a
+    noise-free sensor a realisation is the render itself, bit for bit, apart from the measurable discs' rim
+    pixels beside a plate outline (RimPlan.retrace_index, traced again with the realisation's seed); with the
+    default sensor the same k gives the same image and another k another one, and the exact rim pixels differ
+    from the render by sensor noise only (zero mean)."""
+    cfg = tiny_config(spp=4, planes=(0.0, 0.5, 1.0), x=(0, 3, 1), rotation_deg=(0.3, 0.4, 5.0),
+                      station_xz=(1.3, 0.7), render={"edge_spp": 64})  # fmt: skip
+    exposure = case_exposures(cfg, cfg.cases[0])[0]
+    folder = tmp_path / "station1"
+    get = cache.LazyRenderer(cfg)
+    renderer = get()
+    if renderer.variant == "scalar_rgb":
+        pytest.skip("the scalar fallback renders through mi.render")
+    assert cache.update_exposure(folder, cfg, 0, 0, exposure, renderer.variant, False, get) == "rendered"
+    rendered = read_exr(folder / "image.exr").reshape(-1)
+    plan = renderer.rim_plan(exposure)
+    assert len(plan.exact_index) > 300 and len(plan.traced_index) > len(plan.retrace_index)
+    one, _ = cache.realisation_image(folder, cfg, 0, 0, 1, get)
+    same = np.ones(rendered.size, dtype=bool)
+    same[plan.retrace_index] = False
+    assert np.array_equal(one.reshape(-1)[same], rendered[same])
+    noisy = cfg.model_copy(update={"render": cfg.render.model_copy(update={"sensor": SensorConfig()})})
+    folder_noisy = tmp_path / "noisy"
+    get_noisy = cache.LazyRenderer(noisy)
+    assert cache.update_exposure(folder_noisy, noisy, 0, 0, exposure, renderer.variant, False, get_noisy) in (
+        "rendered", "sensor")  # fmt: skip
+    linear = read_exr(folder_noisy / cache.linear_file(folder_noisy)).reshape(-1)
+    one, _ = cache.realisation_image(folder_noisy, noisy, 0, 0, 1, get_noisy)
+    again, _ = cache.realisation_image(folder_noisy, noisy, 0, 0, 1, get_noisy)
+    two, _ = cache.realisation_image(folder_noisy, noisy, 0, 0, 2, get_noisy)
+    assert np.array_equal(one, again) and not np.array_equal(one, two)
+    lit = plan.exact_index[plan.exact_value > 0.5]
+    # sensor noise on white: Poisson on white_e electrons, ~1/sqrt(white_e) of the radiance
+    diff = one.reshape(-1)[lit] / linear[lit].clip(1e-6) - 1.0
+    assert abs(diff.mean()) < 4 * diff.std() / np.sqrt(len(diff))
+
+
 def test_config_errors_say_what_and_how_to_fix():
     with pytest.raises(ConfigError, match="power of two"):
         tiny_config(spp=6)

@@ -300,7 +300,7 @@ def realisation_image(
     Returns (image (H, W) float32, seconds tracing); realisation 0 is image.exr itself.
 
     The traced disc-rim pixels of the kept noise-free render (all of them with rim: traced; with rim: exact only
-    those the exact coverage leaves, next to occluders and plate outlines) are traced again with the
+    the measurable discs' rim pixels beside a plate outline: RimPlan.retrace_index) are traced again with the
     realisation's own seed and the sensor model is applied with its own noise. Only rim pixels carry sampling
     noise (a pixel wholly inside or outside a disc is exact at any spp, an exact rim pixel has none), so this
     makes the realisations independent renders; a sensor-only realisation of a traced render shared its noise

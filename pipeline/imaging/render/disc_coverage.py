@@ -259,19 +259,27 @@ def disc_coverage(obj: TestObject, exposure: Exposure, layout: PlateLayout, disc
 class RimPlan:
     """How an exposure's disc-rim pixels get their values. exact_index (m,) uint32 sorted flat pixel indices,
     exact_value (m,) float32 their radiance from the exact covered area; traced_index (n,) uint32 sorted: the rim
-    pixels to trace at edge_spp (all of them with rim: traced)."""
+    pixels to trace at edge_spp (all of them with rim: traced); retrace_index (p,) uint32 sorted, a subset: those
+    an image-mode realisation traces again, the rims of the discs a photograph can measure (with rim: exact the
+    rims of discs hidden in part keep the render's samples: testfield.visibility counts those discs as not
+    measurable, and tracing them again was 40 % of the detect stage's time on configs/modern_camera.yaml)."""
 
     exact_index: np.ndarray
     exact_value: np.ndarray
     traced_index: np.ndarray
+    retrace_index: np.ndarray
 
     def restricted(self, pixels: np.ndarray | None) -> RimPlan:
         """The plan for the pixels `pixels` (sorted flat indices; None: the whole frame) only."""
         if pixels is None:
             return self
         keep = np.isin(self.exact_index, pixels, assume_unique=True)
-        traced = self.traced_index[np.isin(self.traced_index, pixels, assume_unique=True)]
-        return RimPlan(self.exact_index[keep], self.exact_value[keep], traced)
+
+        def inside(index: np.ndarray) -> np.ndarray:
+            return index[np.isin(index, pixels, assume_unique=True)]
+
+        return RimPlan(self.exact_index[keep], self.exact_value[keep], inside(self.traced_index),
+                       inside(self.retrace_index))  # fmt: skip
 
 
 def rim_plan(obj: TestObject, exposure: Exposure, layout: PlateLayout, mode: str, radiance: dict,
@@ -283,18 +291,20 @@ def rim_plan(obj: TestObject, exposure: Exposure, layout: PlateLayout, mode: str
     analytic; those rim pixels are traced. exact=False: the traced pixels only (the exact ones left empty)."""
     empty = np.zeros(0, dtype=np.uint32)
     if mode == "traced":
-        return RimPlan(empty, np.zeros(0, dtype=np.float32), disc_rim_pixels(obj, exposure, layout))
+        rims = disc_rim_pixels(obj, exposure, layout)
+        return RimPlan(empty, np.zeros(0, dtype=np.float32), rims, rims)
     if outline is None:
         outline = plate_outline_pixels(obj, exposure, layout)
     outline = outline.reshape(-1)
     analytic = analytic_discs(obj, exposure, layout)
     others = disc_rim_pixels(obj, exposure, layout, discs=~analytic)
     own = disc_rim_pixels(obj, exposure, layout, discs=analytic)
-    traced = np.union1d(others, own[outline[own]]).astype(np.uint32)
+    retrace = own[outline[own]].astype(np.uint32)
+    traced = np.union1d(others, retrace).astype(np.uint32)
     if not exact:
-        return RimPlan(empty, np.zeros(0, dtype=np.float32), traced)
+        return RimPlan(empty, np.zeros(0, dtype=np.float32), traced, retrace)
     index, area = disc_coverage(obj, exposure, layout, analytic)
     keep = ~outline[index] & ~np.isin(index, others, assume_unique=True)
     white, black = float(radiance["white"]), float(radiance["black"])
     value = (black + (white - black) * area[keep]).astype(np.float32)
-    return RimPlan(index[keep], value, traced)
+    return RimPlan(index[keep], value, traced, retrace)

@@ -156,11 +156,12 @@ class Renderer:
         return plan.restricted(pixels)
 
     def retrace_rims(self, linear: np.ndarray, exposure: Exposure, windows, seed: int) -> float:
-        """Trace the disc-rim pixels of `linear` (H, W) float32 again, in place, at the rim pass's spp (the base
-        spp when the rim pass is off) with tracing seed `seed`; windows: ROI windows or None. Returns seconds."""
+        """Trace the rim pixels a realisation draws anew (RimPlan.retrace_index) of `linear` (H, W) float32 again,
+        in place, at the rim pass's spp (the base spp when the rim pass is off) with tracing seed `seed`;
+        windows: ROI windows or None. Returns seconds."""
         rc = self.render_config
-        edge = self.rim_plan(exposure, tracer.window_pixels(exposure.camera, windows), exact=False).traced_index
-        if not len(edge):  # exact rims: nothing in the image has sampling noise to draw anew
+        edge = self.rim_plan(exposure, tracer.window_pixels(exposure.camera, windows), exact=False).retrace_index
+        if not len(edge):  # exact rims: no measurable disc has sampling noise to draw anew
             return 0.0
         scene, _ = self.aim(exposure)
         t0 = time.perf_counter()
