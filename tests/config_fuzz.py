@@ -283,6 +283,7 @@ def valid_config(rng: np.random.Generator) -> dict[str, Any]:
             "spp": int(2 ** rng.integers(0, 11)),
             "edge_spp": int([0, 2 ** rng.integers(0, 15)][rng.random() < 0.8]),
             "sampler": ["net", "independent"][rng.integers(2)],
+            "rim": ["exact", "traced"][rng.integers(2)],
             "roi": bool(rng.random() < 0.5),
             "roi_margin_px": int(rng.integers(0, 20)),
             "variant": "auto",

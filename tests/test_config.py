@@ -42,7 +42,7 @@ def test_minimal_config_gets_the_documented_defaults():
     sensor = cfg.render.sensor
     assert (sensor.white_e, sensor.full_well_e, sensor.read_noise_e, sensor.bits, sensor.blur_sigma_px) == (
         20000.0, 30000.0, 10.0, 12, 0.0)  # fmt: skip
-    assert (cfg.render.spp, cfg.render.edge_spp) == (4, 4096)
+    assert (cfg.render.spp, cfg.render.edge_spp, cfg.render.rim) == (4, 4096, "exact")
 
 
 def test_custom_camera_from_a_preset_overrides_fields():
