@@ -48,7 +48,9 @@ def config_for(tilt_deg: float, kappa_deg: float, repeats: int):
             phi = math.radians(sign * tilt_deg)
             # phi turns the optical axis (-Y in the normal case) towards +X: stand back along the axis
             pos = CENTRE_M + DISTANCE_M * np.array([-math.sin(phi), math.cos(phi), 0.0])
-            pos = pos + np.array([0.013 * k, 0.0, 0.021 * k])
+            # and 2.5 mm apart along X, so that the two stations of the 0° pair are not one point (a config needs
+            # a base of >= 1 mm): 0.01° of incidence at 10 m
+            pos = pos + np.array([0.013 * k + 0.0025 * sign, 0.0, 0.021 * k])
             stations.append({"position_m": [float(x) for x in pos],
                              "rotation_deg": [0.0, sign * tilt_deg, sign * kappa_deg]})  # fmt: skip
         cases.append({"name": f"r{k}", "camera": "APS-C24", "stations": stations})
