@@ -71,17 +71,27 @@ class _Rims:
         return uv, d_ideal * np.array([1.0, -1.0]) / cam.pixel_pitch_mm
 
 
+def _cyclic_next(t: np.ndarray, first: np.ndarray, n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """For nodes t (M,) grouped per rim in increasing t (first (K,) index of each rim's first node, n (K,) their
+    counts): the index (M,) of each node's successor on its rim, the last wrapping to the first, and the
+    successor's t (M,), unwrapped past 2 pi for the last node."""
+    nxt = np.arange(len(t)) + 1
+    last = first + n - 1
+    nxt[last] = first
+    t_next = t[nxt].copy()
+    t_next[last] += 2 * math.pi
+    return nxt, t_next
+
+
 def _extrema(rims: _Rims, k: np.ndarray, t: np.ndarray, values: np.ndarray, axis: int, n: np.ndarray, first):
     """(k, t) of the turning points of coordinate `axis` of each rim, from samples `values` (M,) at (k, t) (M,),
     grouped per disc in order (first (K,) index of each disc's first sample, n (K,) their counts): the root of
     the coordinate's derivative inside each bracket of three samples where the sampled differences change sign,
     by bisection."""
-    nxt = np.arange(len(t)) + 1
-    last = first + n - 1
-    nxt[last] = first
+    nxt, _ = _cyclic_next(t, first, n)
     step = values[nxt] - values
-    prev = np.arange(len(t)) - 1
-    prev[first] = last
+    prev = np.empty_like(nxt)
+    prev[nxt] = np.arange(len(t))
     turn = np.flatnonzero(np.sign(step[prev]) != np.sign(step))
     dt = 2 * math.pi / n[k[turn]]
     lo, hi = t[turn] - dt, t[turn] + dt
@@ -104,10 +114,7 @@ def _crossings(rims: _Rims, k: np.ndarray, t: np.ndarray, uv: np.ndarray, first:
     uv (M, 2), per disc in increasing t, between which each coordinate is monotone and moves < 1 px: the
     crossing of line `line` of coordinate `axis` inside each node interval whose ends lie on either side of it,
     by safeguarded Newton iteration."""
-    nxt = np.arange(len(t)) + 1
-    last = first + n - 1
-    nxt[last] = first
-    t_end = np.where(np.isin(np.arange(len(t)), last), t[nxt] + 2 * math.pi, t[nxt])
+    nxt, t_end = _cyclic_next(t, first, n)
     out = []
     for axis in (0, 1):
         cell = np.floor(uv[:, axis])
@@ -161,19 +168,14 @@ def rim_coverage(rims: _Rims, radius_px: np.ndarray, whole: bool = False) -> lis
     t_anchor = np.tile(2 * math.pi * np.arange(MIN_ARCS) / MIN_ARCS, n_discs)
     kb, tb = np.concatenate([kc, anchors]), np.concatenate([tc, t_anchor])
     order, first_b, count_b = _grouped(kb, tb, n_discs)
-    kb, tb = kb[order], tb[order]
-    ends = tb.copy()
-    pb = rims.at(kb, tb)
+    kb, t0 = kb[order], tb[order]
+    pb = rims.at(kb, t0)
     # a crossing lies on its grid line exactly: snap it, so that the arcs' dV sum to 0 per row
     is_crossing = np.concatenate([np.ones(len(kc), bool), np.zeros(len(anchors), bool)])[order]
     snap_axis = np.concatenate([axis, np.zeros(len(anchors), np.int64)])[order]
     snap_line = np.concatenate([line, np.zeros(len(anchors))])[order]
     pb[is_crossing, snap_axis[is_crossing]] = snap_line[is_crossing]
-    nxt = np.arange(len(tb)) + 1
-    last = first_b + count_b - 1
-    nxt[last] = first_b
-    t1 = np.where(np.isin(np.arange(len(tb)), last), ends[nxt] + 2 * math.pi, ends[nxt])
-    t0 = ends
+    nxt, t1 = _cyclic_next(t0, first_b, count_b)
     half = 0.5 * (t1 - t0)
     mid = 0.5 * (t1 + t0)
     gk = np.repeat(kb, len(_GL_X))
