@@ -62,6 +62,9 @@ class Renderer:
         self.obj = build_test_object(config.test_object)
         self.layout = plate_layout(config.test_object, self.description)
         self.scenes = Scenes(self.mi, self.render_config, self.obj, self.layout, self.description)
+        # RimPlan.retrace_index per (exposure, windows): the same for every realisation of an exposure, and 2.5 s
+        # to find on a 137 MP frame (the plate outlines over the whole frame), against ~0.1 s to trace it
+        self._retrace: dict[tuple, np.ndarray] = {}
 
     def aim(self, exposure: Exposure):
         """(scene, params) of the exposure (Scenes.aim), checked against what this variant can render."""
@@ -160,7 +163,12 @@ class Renderer:
         in place, at the rim pass's spp (the base spp when the rim pass is off) with tracing seed `seed`;
         windows: ROI windows or None. Returns seconds."""
         rc = self.render_config
-        edge = self.rim_plan(exposure, tracer.window_pixels(exposure.camera, windows), exact=False).retrace_index
+        key = (exposure.camera, exposure.position_m.tobytes(), exposure.cam_from_object.tobytes(),
+               tuple(windows) if windows else None)  # fmt: skip
+        if key not in self._retrace:
+            pixels = tracer.window_pixels(exposure.camera, windows)
+            self._retrace[key] = self.rim_plan(exposure, pixels, exact=False).retrace_index
+        edge = self._retrace[key]
         if not len(edge):  # exact rims: no measurable disc has sampling noise to draw anew
             return 0.0
         scene, _ = self.aim(exposure)
